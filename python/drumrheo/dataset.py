@@ -336,7 +336,7 @@ def _check_consistent(key: RunKey, label: str, metas: list[dict[str, Any]], wher
     return first
 
 
-def open_dataset(path: str | Path) -> Dataset:
+def open_dataset(path: str | Path | Dataset) -> Dataset:
     """Open and check a dataset directory; warn about (and skip) runs that are not complete."""
     if isinstance(path, Dataset):
         return path

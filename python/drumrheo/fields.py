@@ -1,0 +1,545 @@
+"""Grain-scale Eulerian fields: additive sums per (speed, run, cell), streamed by polars.
+
+Every step that touches rows is a polars expression, evaluated by the streaming engine over the
+Parquet files of one speed, so memory grows with cells × runs, never with rows:
+
+1. *surface pass* (columns x, y, radius): per frame, the bed's mass and first moments; per lab
+   cell, the grain area. The bed centroid gives a first estimate of the free surface (for a flat
+   surface the centroid of the circular segment lies on the chord's perpendicular through the
+   drum centre, whatever the fill); the line where the time-averaged ν falls to half its bulk
+   value then corrects it (the definition of PHYSICS.md §4).
+2. *field pass*: rotation into the analysis frame (e_x down the mean surface, e_z out of the bed,
+   lengths in d), drum-frame velocity v − Ω ẑ × x, cell assignment, exact disk–cell overlap areas,
+   and sums of mass, momentum, momentum flux and contact moment per (run, cell).
+
+Derived quantities (velocities, stresses, gradients, μ, I, …) come afterwards, on the grid, in
+:mod:`drumrheo.tensors`. Sums are kept per run so that confidence intervals can resample runs.
+
+Exact overlap without exploding rows. Cells are squares of side c (in d) centred on multiples of
+c, so the cell of a grain contains its centre, and a disk of radius r < c reaches at most the
+eight neighbours. With h_l, h_r, h_d, h_u the distances from the centre to the four edges of its
+own cell, the disk's area beyond an edge at distance h is the circular segment
+seg(h) = r² acos(h/r) − h √(r² − h²) (0 for h ≥ r), and the area beyond two edges (a corner at
+distances a, b ≥ 0 inside the disk, a² + b² < r²) is
+K(a, b) = ½[seg(a) + seg(b)] + a b − π r²/4 (the integral ∫ₐ^√(r²−b²) (√(r²−t²) − b) dt in
+closed form). The nine overlaps are then corners K, edges seg − K − K and the remainder for the
+own cell, so they add up to π r² to round-off. Only these eight primitives are summed per cell;
+numpy shifts them onto the neighbours. Each row costs four acos, no explode.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+
+from drumrheo.dataset import Dataset, open_dataset, rpm_label
+from drumrheo.errors import DatasetError
+
+# Per-(run, cell) sums of the field pass, in this order. Lengths in d, areas in d², masses kg/m,
+# velocities m/s, moments N. "ux", "uz": drum frame; "_lab": lab frame, both projected on e_x, e_z.
+SUM_COLUMNS = (
+    "n",  # grain centres in the cell (samples)
+    "m",
+    "m_ux",
+    "m_uz",
+    "m_ux_lab",
+    "m_uz_lab",
+    "m_ux_ux",
+    "m_ux_uz",
+    "m_uz_uz",
+    "s_xx",
+    "s_xz",
+    "s_zx",
+    "s_zz",
+    "area",  # Σ π r² of grains centred in the cell (centre binning)
+    "seg_l",
+    "seg_r",
+    "seg_d",
+    "seg_u",
+    "k_ld",
+    "k_lu",
+    "k_rd",
+    "k_ru",
+)
+
+GRAIN_COLUMNS = ("frame", "radius", "x", "y", "vx", "vy", "sxx", "sxy", "syx", "syy")
+
+def _collect(lf: pl.LazyFrame) -> pl.DataFrame:
+    # the streaming engine processes the files in morsels: memory ∝ groups, not rows
+    return lf.collect(engine="streaming")
+
+
+def _collect_all(lfs: Sequence[pl.LazyFrame]) -> list[pl.DataFrame]:
+    return pl.collect_all(list(lfs), engine="streaming")
+
+
+# --- the analysis frame -------------------------------------------------------------------------
+
+
+def analysis_basis(surface_angle_deg: float, omega: float) -> tuple[np.ndarray, np.ndarray]:
+    """Unit vectors (e_x, e_z) of the analysis frame, in lab components.
+
+    ``surface_angle_deg`` is the signed lab angle α of the mean free surface (the line's direction
+    measured counter-clockwise from +x, in (−90°, 90°]); it is positive for a counter-clockwise
+    drum, whose bed is carried up on the +x side. e_z = (−sin α, cos α) points out of the bed;
+    e_x is the line's direction that goes downhill (negative y component). For a level surface the
+    sense of rotation decides: the flow goes toward −x when Ω ≥ 0. For Ω > 0 the pair (e_x, e_z)
+    is left-handed; components are projections, so this does not matter (DESIGN.md).
+    """
+    a = math.radians(surface_angle_deg)
+    t = np.array([math.cos(a), math.sin(a)])
+    e_z = np.array([-math.sin(a), math.cos(a)])
+    downhill_is_minus_t = t[1] > 0 or (t[1] == 0 and omega >= 0)
+    e_x = -t if downhill_is_minus_t else t
+    return e_x, e_z
+
+
+def _wrap_line_angle(deg: float) -> float:
+    """A line's direction angle wrapped into (−90°, 90°]."""
+    return 90.0 - ((90.0 - deg) % 180.0)
+
+
+# --- exact disk–cell overlap (polars expressions) ----------------------------------------------
+
+
+def segment_area(h: pl.Expr, r: pl.Expr) -> pl.Expr:
+    """Area of the disk of radius r beyond a line at distance h ≥ 0 from its centre."""
+    hc = h.clip(0.0, None)
+    u = (hc / r).clip(-1.0, 1.0)
+    seg = r * r * u.arccos() - hc * (r * r - hc * hc).clip(0.0, None).sqrt()
+    return pl.when(hc < r).then(seg).otherwise(0.0)
+
+
+def corner_area(a: pl.Expr, b: pl.Expr, seg_a: pl.Expr, seg_b: pl.Expr, r: pl.Expr) -> pl.Expr:
+    """Area of the disk beyond two perpendicular edges at distances a, b ≥ 0 (a corner)."""
+    k = 0.5 * (seg_a + seg_b) + a * b - (math.pi / 4.0) * r * r
+    return pl.when(a * a + b * b < r * r).then(k.clip(0.0, None)).otherwise(0.0)
+
+
+def add_overlap_primitives(rows: pl.LazyFrame, cell: float) -> pl.LazyFrame:
+    """Add ix, iz, the centre-binned area and the eight overlap primitives (segments l, r, d, u;
+    corners ld, lu, rd, ru; all in d²) to rows holding x_d, z_d, r_d."""
+    xd, zd, rd = pl.col("x_d"), pl.col("z_d"), pl.col("r_d")
+    ixf = (xd / cell + 0.5).floor()
+    izf = (zd / cell + 0.5).floor()
+    rows = rows.with_columns(
+        ixf.cast(pl.Int32).alias("ix"),
+        izf.cast(pl.Int32).alias("iz"),
+        (rd * rd * math.pi).alias("area"),
+        (xd - (ixf - 0.5) * cell).alias("h_l"),
+        ((ixf + 0.5) * cell - xd).alias("h_r"),
+        (zd - (izf - 0.5) * cell).alias("h_d"),
+        ((izf + 0.5) * cell - zd).alias("h_u"),
+    )
+    rows = rows.with_columns(
+        segment_area(pl.col(f"h_{s}"), rd).alias(f"seg_{s}") for s in "lrdu"
+    )
+    return rows.with_columns(
+        corner_area(
+            pl.col(f"h_{a}"), pl.col(f"h_{b}"), pl.col(f"seg_{a}"), pl.col(f"seg_{b}"), rd
+        ).alias(f"k_{a}{b}")
+        for a, b in ("ld", "lu", "rd", "ru")
+    )
+
+
+def spread_overlaps(sums: dict[str, np.ndarray]) -> np.ndarray:
+    """Σ area per cell from the primitives summed per *centre* cell, on a grid padded by one.
+
+    ``sums[name]`` are 2-D arrays indexed [ix, iz] that already include a one-cell border. Returns
+    the total overlap area of every cell (d²).
+    """
+    kld, klu, krd, kru = sums["k_ld"], sums["k_lu"], sums["k_rd"], sums["k_ru"]
+    sl, sr, sd, su = sums["seg_l"], sums["seg_r"], sums["seg_d"], sums["seg_u"]
+    own = sums["area"] - sl - sr - sd - su + kld + klu + krd + kru
+    out = own.copy()
+    # (offset in ix, offset in iz) → the area a centre cell gives to that neighbour
+    parts = {
+        (-1, -1): kld,
+        (-1, 1): klu,
+        (1, -1): krd,
+        (1, 1): kru,
+        (-1, 0): sl - kld - klu,
+        (1, 0): sr - krd - kru,
+        (0, -1): sd - kld - krd,
+        (0, 1): su - klu - kru,
+    }
+    nx, nz = own.shape
+    for (dx, dz), arr in parts.items():
+        src = arr[max(0, -dx) : nx - max(0, dx), max(0, -dz) : nz - max(0, dz)]
+        out[max(0, dx) : nx - max(0, -dx), max(0, dz) : nz - max(0, -dz)] += src
+    return out
+
+
+# --- per-speed parameters ---------------------------------------------------------------------
+
+
+@dataclass
+class SpeedInfo:
+    """What the field pass of one speed needs and what it measured."""
+
+    rpm: float
+    omega: float  # rad/s, CCW positive
+    density: float  # kg/m³
+    mean_diameter: float  # m
+    drum_radius: float  # m
+    gravity: float
+    runs: list[int]
+    frames_per_run: dict[int, int]
+    surface_angle_deg: float = float("nan")
+    surface_angle_centroid_deg: float = float("nan")
+    max_radius_d: float = float("nan")
+
+    @property
+    def n_frames(self) -> int:
+        return sum(self.frames_per_run.values())
+
+    def basis(self) -> tuple[np.ndarray, np.ndarray]:
+        return analysis_basis(self.surface_angle_deg, self.omega)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "rpm": self.rpm,
+            "omega": self.omega,
+            "density": self.density,
+            "mean_diameter": self.mean_diameter,
+            "drum_radius": self.drum_radius,
+            "gravity": self.gravity,
+            "runs": self.runs,
+            "frames_per_run": {str(k): v for k, v in self.frames_per_run.items()},
+            "surface_angle_deg": self.surface_angle_deg,
+            "surface_angle_centroid_deg": self.surface_angle_centroid_deg,
+            "max_radius_d": self.max_radius_d,
+        }
+
+
+def _speed_info(ds: Dataset, rpm: float) -> SpeedInfo:
+    runs = ds.runs_of(rpm)
+    metas = [ds.metadata(rpm, r) for r in runs]
+    first = metas[0]
+    for k in ("omega", "density", "mean_diameter", "drum_radius", "gravity"):
+        values = {float(m[k]) for m in metas}
+        if len(values) > 1:
+            raise DatasetError(
+                f"{ds.root}: runs of rpm={rpm_label(rpm)} disagree on '{k}' ({sorted(values)})"
+            )
+    return SpeedInfo(
+        rpm=rpm,
+        omega=float(first["omega"]),
+        density=float(first["density"]),
+        mean_diameter=float(first["mean_diameter"]),
+        drum_radius=float(first["drum_radius"]),
+        gravity=float(first["gravity"]),
+        runs=runs,
+        frames_per_run={},
+    )
+
+
+# --- pass 1: the free surface -----------------------------------------------------------------
+
+
+def _surface_pass(ds: Dataset, info: SpeedInfo) -> tuple[pl.DataFrame, pl.DataFrame]:
+    d = info.mean_diameter
+    lf = ds.scan("grains", info.rpm)
+    assert lf is not None
+    r = pl.col("radius").cast(pl.Float64)
+    base = lf.select(
+        "run",
+        "frame",
+        (r * r).alias("r2"),
+        (r / d).alias("r_d"),
+        pl.col("x"),
+        pl.col("y"),
+    )
+    per_frame = base.group_by("run", "frame").agg(
+        pl.col("r2").sum().alias("a"),
+        (pl.col("r2") * pl.col("x")).sum().alias("ax"),
+        (pl.col("r2") * pl.col("y")).sum().alias("ay"),
+        pl.col("r_d").max().alias("r_max_d"),
+    )
+    lab_grid = (
+        base.with_columns(
+            (pl.col("x") / d + 0.5).floor().cast(pl.Int32).alias("jx"),
+            (pl.col("y") / d + 0.5).floor().cast(pl.Int32).alias("jy"),
+        )
+        .group_by("jx", "jy")
+        .agg((pl.col("r2") * (math.pi / (d * d))).sum().alias("area_d2"))
+    )
+    frames, grid = _collect_all([per_frame, lab_grid])
+    return frames, grid
+
+
+def _half_nu_surface(
+    grid: pl.DataFrame, n_frames: int, alpha0_deg: float, omega: float, radius_d: float
+) -> float | None:
+    """Refine the surface angle: fit the line where the smoothed lab ν falls to half its bulk
+    value, sampled along the normals of the first estimate. None if it cannot be found."""
+    from scipy import ndimage
+
+    jx = grid["jx"].to_numpy()
+    jy = grid["jy"].to_numpy()
+    x0, y0 = int(jx.min()) - 3, int(jy.min()) - 3
+    nu = np.zeros((int(jx.max()) - x0 + 4, int(jy.max()) - y0 + 4))
+    nu[jx - x0, jy - y0] = grid["area_d2"].to_numpy() / n_frames
+    nu = ndimage.gaussian_filter(nu, sigma=1.0, mode="constant")
+    e_x, e_z = analysis_basis(alpha0_deg, omega)
+
+    def sample(xs: np.ndarray, zs: np.ndarray) -> np.ndarray:
+        px = xs * e_x[0] + zs * e_z[0]
+        py = xs * e_x[1] + zs * e_z[1]
+        return np.asarray(
+            ndimage.map_coordinates(nu, [px - x0, py - y0], order=1, mode="constant")
+        )
+
+    zs = np.arange(radius_d, -radius_d, -0.25)
+    deep = sample(np.zeros(1), np.array([-0.5 * radius_d]))[0]
+    bulk = float(np.median(sample(np.linspace(-0.3, 0.3, 7) * radius_d,
+                                  np.full(7, -0.5 * radius_d))))
+    bulk = max(bulk, deep)
+    if not bulk > 0:
+        return None
+
+    def crossing(xc: float) -> float | None:
+        prof = sample(np.full(zs.shape, xc), zs)
+        above = np.nonzero(prof >= 0.5 * bulk)[0]
+        if len(above) == 0 or above[0] == 0:
+            return None
+        k = int(above[0])
+        f0, f1 = prof[k - 1], prof[k]
+        return float(zs[k - 1] + (0.5 * bulk - f0) / (f1 - f0) * (zs[k] - zs[k - 1]))
+
+    z_mid = crossing(0.0)
+    if z_mid is None or abs(z_mid) >= radius_d:
+        return None
+    half_chord = math.sqrt(radius_d**2 - z_mid**2)
+    xs_fit, zs_fit = [], []
+    for xc in np.arange(-0.6 * half_chord, 0.6 * half_chord + 1e-9, 0.5):
+        zc = crossing(float(xc))
+        if zc is not None:
+            xs_fit.append(float(xc))
+            zs_fit.append(zc)
+    if len(xs_fit) < 5:
+        return None
+    slope = float(np.polyfit(xs_fit, zs_fit, 1)[0])
+    direction = e_x + slope * e_z
+    return _wrap_line_angle(math.degrees(math.atan2(direction[1], direction[0])))
+
+
+def measure_surface(ds: Dataset, info: SpeedInfo) -> SpeedInfo:
+    """Fill ``info`` with frames per run, the largest radius and the measured surface angle."""
+    frames, grid = _surface_pass(ds, info)
+    info.frames_per_run = {
+        int(run): int(n)
+        for run, n in frames.group_by("run").len().sort("run").iter_rows()
+    }
+    info.max_radius_d = float(frames["r_max_d"].max())  # type: ignore[arg-type]
+    a, ax, ay = (float(frames[c].sum()) for c in ("a", "ax", "ay"))
+    cx, cy = ax / a, ay / a
+    if math.hypot(cx, cy) < 1e-12 * info.drum_radius:
+        raise DatasetError(
+            f"rpm={rpm_label(info.rpm)}: the bed's centroid is at the drum centre; the free "
+            "surface cannot be located"
+        )
+    # e_z = −centroid direction = (−sin α, cos α)
+    alpha0 = _wrap_line_angle(math.degrees(math.atan2(cx, -cy)))
+    info.surface_angle_centroid_deg = alpha0
+    refined = _half_nu_surface(
+        grid, info.n_frames, alpha0, info.omega, info.drum_radius / info.mean_diameter
+    )
+    info.surface_angle_deg = alpha0 if refined is None else refined
+    return info
+
+
+# --- pass 2: the field sums -------------------------------------------------------------------
+
+
+def field_sums_query(lf: pl.LazyFrame, info: SpeedInfo, cell: float) -> pl.LazyFrame:
+    """The lazy per-(run, cell) sums of one speed (all expressions, no Python per row)."""
+    e_x, e_z = info.basis()
+    d = info.mean_diameter
+    om = info.omega
+    r = pl.col("radius").cast(pl.Float64)
+    x, y, vx, vy = pl.col("x"), pl.col("y"), pl.col("vx"), pl.col("vy")
+    x_d = ((x * float(e_x[0]) + y * float(e_x[1])) / d).alias("x_d")
+    z_d = ((x * float(e_z[0]) + y * float(e_z[1])) / d).alias("z_d")
+    # drum frame: v − Ω ẑ × x = (vx + Ω y, vy − Ω x)
+    wx, wy = vx + om * y, vy - om * x
+    rows = lf.select(
+        pl.col("run"),
+        x_d,
+        z_d,
+        (r / d).alias("r_d"),
+        (r * r * (info.density * math.pi)).alias("m"),
+        (wx * float(e_x[0]) + wy * float(e_x[1])).alias("ux"),
+        (wx * float(e_z[0]) + wy * float(e_z[1])).alias("uz"),
+        (vx * float(e_x[0]) + vy * float(e_x[1])).alias("ux_lab"),
+        (vx * float(e_z[0]) + vy * float(e_z[1])).alias("uz_lab"),
+        *[
+            (
+                float(a[0]) * (pl.col("sxx") * float(b[0]) + pl.col("sxy") * float(b[1]))
+                + float(a[1]) * (pl.col("syx") * float(b[0]) + pl.col("syy") * float(b[1]))
+            ).alias(name)
+            for name, a, b in (
+                ("s_xx", e_x, e_x),
+                ("s_xz", e_x, e_z),
+                ("s_zx", e_z, e_x),
+                ("s_zz", e_z, e_z),
+            )
+        ],
+    )
+    rows = add_overlap_primitives(rows, cell)
+    m, ux, uz = pl.col("m"), pl.col("ux"), pl.col("uz")
+    return rows.group_by("run", "ix", "iz").agg(
+        pl.len().alias("n"),
+        m.sum().alias("m"),
+        (m * ux).sum().alias("m_ux"),
+        (m * uz).sum().alias("m_uz"),
+        (m * pl.col("ux_lab")).sum().alias("m_ux_lab"),
+        (m * pl.col("uz_lab")).sum().alias("m_uz_lab"),
+        (m * ux * ux).sum().alias("m_ux_ux"),
+        (m * ux * uz).sum().alias("m_ux_uz"),
+        (m * uz * uz).sum().alias("m_uz_uz"),
+        *[
+            pl.col(c).sum()
+            for c in (
+                "s_xx", "s_xz", "s_zx", "s_zz", "area",
+                "seg_l", "seg_r", "seg_d", "seg_u", "k_ld", "k_lu", "k_rd", "k_ru",
+            )
+        ],
+    )
+
+
+@dataclass
+class CellSums:
+    """Additive sums per (rpm, run, ix, iz) and what each speed's pass measured."""
+
+    sums: pl.DataFrame
+    speeds: dict[float, SpeedInfo]
+    cell: float
+    source: str
+    rows: int = 0
+    extras: dict[str, Any] = field(default_factory=dict)
+
+    def of_speed(self, rpm: float) -> pl.DataFrame:
+        return self.sums.filter(pl.col("rpm") == rpm)
+
+
+def accumulate(
+    dataset: str | Path | Dataset,
+    cell: float = 1.0,
+    *,
+    surface_angle_deg: float | dict[float, float] | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> CellSums:
+    """Stream the grains of every complete run into per-(rpm, run, cell) sums.
+
+    ``surface_angle_deg`` overrides the measured surface (one angle, or one per speed); by default
+    it is measured from the data (see :func:`measure_surface`).
+    """
+    if not (cell > 0 and math.isfinite(cell)):
+        raise ValueError(f"cell: expected a positive cell side in mean diameters, got {cell!r}")
+    ds = open_dataset(dataset)
+    tables = []
+    speeds: dict[float, SpeedInfo] = {}
+    rows = 0
+    for rpm in ds.speeds:
+        if progress is not None:
+            progress(f"rpm={rpm_label(rpm)}: surface")
+        info = measure_surface(ds, _speed_info(ds, rpm))
+        if surface_angle_deg is not None:
+            info.surface_angle_deg = float(
+                surface_angle_deg[rpm] if isinstance(surface_angle_deg, dict)
+                else surface_angle_deg
+            )
+        if not info.max_radius_d < cell:
+            raise ValueError(
+                f"cell: {cell} d is not larger than the largest grain radius "
+                f"({info.max_radius_d:.3f} d); exact overlaps need cell > r_max"
+            )
+        if progress is not None:
+            progress(f"rpm={rpm_label(rpm)}: fields")
+        lf = ds.scan("grains", rpm)
+        assert lf is not None
+        part = _collect(field_sums_query(lf, info, cell))
+        rows += int(part["n"].sum())
+        tables.append(part.with_columns(pl.lit(rpm, pl.Float64).alias("rpm")))
+        speeds[rpm] = info
+    sums = pl.concat(tables).select("rpm", "run", "ix", "iz", *SUM_COLUMNS).sort(
+        "rpm", "run", "ix", "iz"
+    )
+    return CellSums(sums=sums, speeds=speeds, cell=cell, source=str(ds.root), rows=rows)
+
+
+# --- the public entry point -------------------------------------------------------------------
+
+
+@dataclass
+class GrainScaleFields:
+    """The fields of every speed (``fields``: one row per speed × cell, DESIGN.md columns) and the
+    per-run sums they were derived from (``sums``)."""
+
+    fields: pl.DataFrame
+    sums: CellSums
+    convention: str
+    nu_min: float
+    min_samples: int
+
+    def metadata(self) -> dict[str, Any]:
+        return {
+            "schema": "drumrheo.fields/1",
+            "surface_angle_deg": {
+                rpm_label(r): s.surface_angle_deg for r, s in self.sums.speeds.items()
+            },
+            "cell_d": self.sums.cell,
+            "strain_rate_convention": self.convention,
+            "nu_min": self.nu_min,
+            "min_samples": self.min_samples,
+            "source": self.sums.source,
+            "rows": self.sums.rows,
+            "speeds": {rpm_label(r): s.to_json() for r, s in self.sums.speeds.items()},
+        }
+
+    def write(self, path: str | Path) -> Path:
+        import json
+
+        import pyarrow.parquet as pq
+
+        table = self.fields.to_arrow()
+        meta = dict(table.schema.metadata or {})
+        meta[b"drumrheo"] = json.dumps(self.metadata()).encode()
+        path = Path(path)
+        pq.write_table(table.replace_schema_metadata(meta), path)
+        return path
+
+
+def grain_scale_fields(
+    dataset: str | Path | Dataset,
+    cell: float = 1.0,
+    *,
+    strain_rate_convention: str = "study",
+    nu_min: float = 0.1,
+    min_samples: int = 1,
+    surface_angle_deg: float | dict[float, float] | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> GrainScaleFields:
+    """Grain-scale Eulerian fields of every speed of a dataset (PHYSICS.md §4).
+
+    ``cell`` is the cell side in mean diameters; ``strain_rate_convention`` is ``"study"``
+    (γ̇ = ½(∇u + ∇uᵀ), |γ̇ᵈ| = |du_x/dz|/2 in simple shear) or ``"jop"`` (no ½); cells with
+    ν < ``nu_min`` or fewer than ``min_samples`` grain centres are masked for gradients.
+    """
+    from drumrheo.tensors import fields_table
+
+    if strain_rate_convention not in ("study", "jop"):
+        raise ValueError(
+            f"strain_rate_convention: expected 'study' or 'jop', got {strain_rate_convention!r}"
+        )
+    sums = accumulate(dataset, cell, surface_angle_deg=surface_angle_deg, progress=progress)
+    table = fields_table(sums, convention=strain_rate_convention, nu_min=nu_min,
+                         min_samples=min_samples)
+    return GrainScaleFields(table, sums, strain_rate_convention, nu_min, min_samples)
