@@ -1,0 +1,51 @@
+"""drumrheo: NSCD simulation of a half-filled rotating drum of disks, per-grain Parquet records,
+and grain-scale tests of the mu(I) rheology.
+
+The engine-facing names are imported lazily so that the analysis (which reads Parquet only) and
+the CLI start fast and work on data from any engine that writes the schema.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from drumrheo.errors import (
+    ConfigError,
+    DatasetError,
+    DrumrheoError,
+    Interrupted,
+    SimulationError,
+)
+
+__version__ = "0.1.0"
+
+_LAZY = {
+    "Simulation": "drumrheo.engine",
+    "load_config": "drumrheo.config",
+    "preset_names": "drumrheo.config",
+    "simulate": "drumrheo.simulate",
+    "open_dataset": "drumrheo.dataset",
+    "dataset_info": "drumrheo.dataset",
+    "grain_scale_fields": "drumrheo.fields",
+    "analyze": "drumrheo.analyze",
+    "render_figures": "drumrheo.figures",
+    "reproduce": "drumrheo.campaign",
+}
+
+__all__ = [
+    "ConfigError",
+    "DatasetError",
+    "DrumrheoError",
+    "Interrupted",
+    "SimulationError",
+    "__version__",
+    *_LAZY,
+]
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'drumrheo' has no attribute {name!r}")
+    return getattr(importlib.import_module(module), name)

@@ -1,0 +1,5 @@
+import sys
+
+from drumrheo.cli import main
+
+sys.exit(main())

@@ -1,0 +1,145 @@
+"""The `drumrheo` command line: a thin shell over the Python API.
+
+Exit codes: 0 ok, 2 bad input (one line on stderr), 1 failure, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from drumrheo.errors import DrumrheoError
+
+
+def _rpm_list(text: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--rpm: expected comma-separated numbers such as 2,6,12, got {text!r}"
+        ) from None
+    if not values:
+        raise argparse.ArgumentTypeError("--rpm: at least one speed is needed")
+    return values
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="drumrheo",
+        description="NSCD rotating-drum simulations and grain-scale mu(I) rheology.",
+    )
+    from drumrheo import __version__
+
+    parser.add_argument("--version", action="version", version=f"drumrheo {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    sim = sub.add_parser("simulate", help="run an ensemble of drum simulations to Parquet")
+    source = sim.add_mutually_exclusive_group(required=True)
+    source.add_argument("--preset", help="a shipped configuration: quick or paper")
+    source.add_argument("--config", type=Path, help="a TOML configuration file")
+    sim.add_argument("--rpm", type=_rpm_list, help="speeds, comma-separated (default: config)")
+    sim.add_argument("--runs", type=int, help="runs per speed (default: config)")
+    sim.add_argument("--seed", type=int, help="base seed (default: config)")
+    sim.add_argument("--out", type=Path, default=Path("drumrheo-data"), help="dataset directory")
+    sim.add_argument("--threads", type=int, help="engine threads per run (default 1)")
+    sim.add_argument("--contacts", action="store_true", help="also record the contacts table")
+    sim.add_argument("--scheduler", help="Dask scheduler address (tcp://, tls://) or file")
+    sim.add_argument("--workers", type=int, help="local Dask workers (default: one per core)")
+    sim.add_argument("--overwrite", action="store_true", help="recompute complete runs too")
+    sim.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    ana = sub.add_parser("analyze", help="grain-scale fields, profiles and fits from a dataset")
+    ana.add_argument("dataset", type=Path)
+    ana.add_argument("--out", type=Path, help="results directory (default DATASET/results)")
+    ana.add_argument("--cell", type=float, default=1.0, help="cell side in mean diameters")
+    ana.add_argument(
+        "--convention",
+        choices=["study", "jop"],
+        default="study",
+        help="strain-rate convention: study (with 1/2) or jop",
+    )
+
+    fig = sub.add_parser("figures", help="figures 1-6 and report.html from analysis results")
+    fig.add_argument("results", type=Path)
+
+    rep = sub.add_parser("reproduce", help="simulate, analyze, figures and report in one go")
+    rep.add_argument("--preset", required=True, help="quick or paper")
+    rep.add_argument("--out", type=Path, help="output directory (default drumrheo-<preset>)")
+    rep.add_argument("--scheduler", help="Dask scheduler address (tcp://, tls://) or file")
+    rep.add_argument("--workers", type=int, help="local Dask workers (default: one per core)")
+    rep.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    info = sub.add_parser("info", help="summarise a dataset: speeds, runs, frames, sizes")
+    info.add_argument("dataset", type=Path)
+    return parser
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.command == "simulate":
+        from drumrheo.simulate import simulate
+
+        summary = simulate(
+            args.preset if args.preset is not None else args.config,
+            args.out,
+            rpm=args.rpm,
+            runs=args.runs,
+            seed=args.seed,
+            threads=args.threads,
+            contacts=args.contacts,
+            scheduler=args.scheduler,
+            workers=args.workers,
+            overwrite=args.overwrite,
+            progress=not args.no_progress,
+        )
+        print(summary.describe())
+        return 0 if summary.ok else 1
+    if args.command == "analyze":
+        from drumrheo.analyze import analyze
+
+        results = analyze(
+            args.dataset, args.out, cell=args.cell, strain_rate_convention=args.convention
+        )
+        print(f"results written to {results}")
+        return 0
+    if args.command == "figures":
+        from drumrheo.figures import render_figures
+
+        report = render_figures(args.results)
+        print(f"report: {report}")
+        return 0
+    if args.command == "reproduce":
+        from drumrheo.campaign import reproduce
+
+        report = reproduce(
+            args.preset,
+            args.out,
+            scheduler=args.scheduler,
+            workers=args.workers,
+            progress=not args.no_progress,
+        )
+        print(f"report: {report}")
+        return 0
+    if args.command == "info":
+        from drumrheo.dataset import dataset_info, format_info
+
+        print(format_info(dataset_info(args.dataset)))
+        return 0
+    raise AssertionError(args.command)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _build_parser().parse_args(argv)
+    try:
+        return _run(args)
+    except KeyboardInterrupt:
+        print("drumrheo: interrupted; completed runs are kept", file=sys.stderr)
+        return 130
+    except DrumrheoError as err:
+        print(f"drumrheo: error: {err}", file=sys.stderr)
+        return err.exit_code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

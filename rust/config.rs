@@ -1,0 +1,464 @@
+//! `DrumConfig`: the one configuration of a drum campaign, its presets and its validation.
+//!
+//! Validation happens once, at the boundary (TOML, JSON or a Python dict all pass through
+//! [`DrumConfig::validated`]); every error names the field, its value and the allowed range, so
+//! the engine itself can assume sane numbers.
+
+use serde::{Deserialize, Serialize};
+use std::f64::consts::PI;
+
+/// A configuration error: one line naming the field, the value and the allowed range.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct ConfigError(pub String);
+
+fn bad(field: &str, value: impl std::fmt::Display, allowed: &str) -> ConfigError {
+    ConfigError(format!("{field} = {value}: allowed {allowed}"))
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DrumSection {
+    /// Inner radius of the drum, m.
+    pub radius: f64,
+    /// Rotation speeds of the campaign, rpm, counter-clockwise positive.
+    pub rpm: Vec<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GrainsSection {
+    /// Number of disks; omit it and give `fill` instead to derive it.
+    pub n: Option<u32>,
+    /// Fraction of the drum's area covered by the disks (0.3874 is the paper's "half filled").
+    pub fill: Option<f64>,
+    /// Diameters are uniform in [d_min, d_max], m.
+    pub d_min: f64,
+    pub d_max: f64,
+    /// kg/m³; the 2D mass per unit thickness is ρπr².
+    pub density: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ContactSection {
+    pub e_n: f64,
+    pub e_n_wall: f64,
+    pub e_t: f64,
+    pub mu: f64,
+    pub mu_wall: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SolverSection {
+    /// Time step h, s.
+    pub dt: f64,
+    pub theta: f64,
+    /// Tolerance of the `Quad` criterion.
+    pub tol: f64,
+    pub check_every: u32,
+    pub max_checks: u32,
+    pub relaxation: f64,
+    /// Alert distance of the broad phase, in mean diameters.
+    pub alert_d: f64,
+    /// Re-sort grains spatially every this many steps (0: never).
+    pub resort_every: u32,
+    /// Engine threads (results do not depend on it).
+    pub threads: u32,
+    /// A grain faster than this (m/s) stops the run: something blew up.
+    pub max_speed: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ProtocolSection {
+    pub runs: u32,
+    pub seed: u64,
+    pub n_frames: u32,
+    pub transient_turns: f64,
+    /// Settling ends when the mean kinetic energy per grain falls below
+    /// `settle_ke * m̄ g d̄` (and at least `settle_min_s` have passed).
+    pub settle_ke: f64,
+    pub settle_min_s: f64,
+    pub settle_max_s: f64,
+    /// Wall-clock seconds between checkpoints of a running simulation.
+    pub checkpoint_s: f64,
+    /// Frames per Parquet row group (bounds the recorder's memory).
+    pub frames_per_row_group: u32,
+    /// Frames per Parquet part file; a checkpoint is taken when a part closes.
+    pub frames_per_part: u32,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct DrumConfig {
+    /// Name of the preset this config started from, if any (informational).
+    pub preset: Option<String>,
+    pub drum: DrumSection,
+    pub grains: GrainsSection,
+    pub contact: ContactSection,
+    pub solver: SolverSection,
+    pub protocol: ProtocolSection,
+}
+
+impl Default for DrumSection {
+    fn default() -> Self {
+        Self { radius: 0.225, rpm: vec![2.0, 6.0, 12.0] }
+    }
+}
+impl Default for GrainsSection {
+    fn default() -> Self {
+        Self { n: None, fill: None, d_min: 3.0e-3, d_max: 3.6e-3, density: 2700.0 }
+    }
+}
+impl Default for ContactSection {
+    fn default() -> Self {
+        Self { e_n: 0.46, e_n_wall: 0.46, e_t: 0.0, mu: 0.4, mu_wall: 0.95 }
+    }
+}
+impl Default for SolverSection {
+    fn default() -> Self {
+        Self {
+            dt: 5.0e-4,
+            theta: 0.5,
+            tol: 1.666e-4,
+            check_every: 50,
+            max_checks: 200,
+            relaxation: 1.0,
+            alert_d: 0.05,
+            resort_every: 200,
+            threads: 1,
+            max_speed: 20.0,
+        }
+    }
+}
+impl Default for ProtocolSection {
+    fn default() -> Self {
+        Self {
+            runs: 20,
+            seed: 1,
+            n_frames: 400,
+            transient_turns: 1.0,
+            settle_ke: 1.0e-4,
+            settle_min_s: 0.2,
+            settle_max_s: 5.0,
+            checkpoint_s: 300.0,
+            frames_per_row_group: 10,
+            frames_per_part: 100,
+        }
+    }
+}
+
+pub const PRESETS: &[(&str, &str)] = &[
+    ("paper", include_str!("presets/paper.toml")),
+    ("quick", include_str!("presets/quick.toml")),
+];
+
+impl DrumConfig {
+    pub fn preset(name: &str) -> Result<Self, ConfigError> {
+        let text = PRESETS.iter().find(|(n, _)| *n == name).map(|(_, t)| *t).ok_or_else(|| {
+            let names: Vec<&str> = PRESETS.iter().map(|(n, _)| *n).collect();
+            bad("preset", format!("{name:?}"), &format!("one of {}", names.join(", ")))
+        })?;
+        let mut config = Self::from_toml(text)?;
+        config.preset = Some(name.to_string());
+        Ok(config)
+    }
+
+    /// Parses TOML (unknown keys are errors: a typo must not silently fall back to a default).
+    pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
+        let config: Self = toml::from_str(text)
+            .map_err(|e| ConfigError(format!("config: {}", one_line(&e.to_string()))))?;
+        config.validated()
+    }
+
+    pub fn from_json(text: &str) -> Result<Self, ConfigError> {
+        let config: Self = serde_json::from_str(text)
+            .map_err(|e| ConfigError(format!("config: {}", one_line(&e.to_string()))))?;
+        config.validated()
+    }
+
+    pub fn to_json(&self) -> String {
+        serde_json::to_string(self).expect("a config always serialises")
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a config always serialises")
+    }
+
+    pub fn mean_diameter(&self) -> f64 {
+        0.5 * (self.grains.d_min + self.grains.d_max)
+    }
+
+    /// Mean disk area for diameters uniform in [d_min, d_max]: π/4 · E[d²].
+    pub fn mean_disk_area(&self) -> f64 {
+        let (a, b) = (self.grains.d_min, self.grains.d_max);
+        PI / 4.0 * (a * a + a * b + b * b) / 3.0
+    }
+
+    /// The number of disks, given directly or derived from `fill`.
+    pub fn n_grains(&self) -> u32 {
+        match (self.grains.n, self.grains.fill) {
+            (Some(n), _) => n,
+            (None, Some(fill)) => {
+                let area = PI * self.drum.radius * self.drum.radius;
+                (fill * area / self.mean_disk_area()).round().max(1.0) as u32
+            }
+            (None, None) => 0,
+        }
+    }
+
+    /// Fraction of the drum's area covered by the disks.
+    pub fn fill_fraction(&self) -> f64 {
+        let area = PI * self.drum.radius * self.drum.radius;
+        self.n_grains() as f64 * self.mean_disk_area() / area
+    }
+
+    pub fn omega(rpm: f64) -> f64 {
+        rpm * 2.0 * PI / 60.0
+    }
+
+    /// Steps between frames at `rpm`, when one turn splits into a whole number of steps per frame.
+    pub fn steps_per_frame(&self, rpm: f64) -> Result<u64, ConfigError> {
+        let period = 60.0 / rpm.abs();
+        let exact = period / (self.protocol.n_frames as f64 * self.solver.dt);
+        let rounded = exact.round();
+        if rounded < 1.0 || (exact - rounded).abs() > 1e-6 * exact.max(1.0) {
+            return Err(ConfigError(format!(
+                "solver.dt = {}: one turn at {rpm} rpm over protocol.n_frames = {} frames is \
+                 {exact:.4} steps per frame; allowed: a whole number (e.g. dt = {:.6e})",
+                self.solver.dt,
+                self.protocol.n_frames,
+                period / (self.protocol.n_frames as f64 * exact.round().max(1.0))
+            )));
+        }
+        Ok(rounded as u64)
+    }
+
+    /// Checks every field; returns the config unchanged when all are in range.
+    pub fn validated(self) -> Result<Self, ConfigError> {
+        self.validate()?;
+        Ok(self)
+    }
+
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let finite = |field: &str, v: f64| {
+            if v.is_finite() { Ok(()) } else { Err(bad(field, v, "a finite number")) }
+        };
+        let positive = |field: &str, v: f64| {
+            finite(field, v)?;
+            if v > 0.0 { Ok(()) } else { Err(bad(field, v, "> 0")) }
+        };
+        let unit = |field: &str, v: f64| {
+            finite(field, v)?;
+            if (0.0..=1.0).contains(&v) { Ok(()) } else { Err(bad(field, v, "in [0, 1]")) }
+        };
+        let non_negative = |field: &str, v: f64| {
+            finite(field, v)?;
+            if v >= 0.0 { Ok(()) } else { Err(bad(field, v, ">= 0")) }
+        };
+        let g = &self.grains;
+        positive("drum.radius", self.drum.radius)?;
+        if self.drum.rpm.is_empty() {
+            return Err(bad("drum.rpm", "[]", "at least one speed"));
+        }
+        for &rpm in &self.drum.rpm {
+            finite("drum.rpm", rpm)?;
+            if rpm == 0.0 {
+                return Err(bad("drum.rpm", rpm, "non-zero (the protocol records one turn)"));
+            }
+        }
+        positive("grains.d_min", g.d_min)?;
+        positive("grains.d_max", g.d_max)?;
+        if g.d_min > g.d_max {
+            return Err(bad("grains.d_min", g.d_min, &format!("<= grains.d_max = {}", g.d_max)));
+        }
+        if g.d_max >= self.drum.radius {
+            return Err(bad(
+                "grains.d_max",
+                g.d_max,
+                &format!("< drum.radius = {}", self.drum.radius),
+            ));
+        }
+        positive("grains.density", g.density)?;
+        match (g.n, g.fill) {
+            (Some(_), Some(_)) => {
+                return Err(ConfigError(
+                    "grains.n and grains.fill: give one of them, not both".into(),
+                ));
+            }
+            (None, None) => {
+                return Err(ConfigError("grains.n: missing (or give grains.fill)".into()));
+            }
+            (Some(n), None) => {
+                if n < 1 {
+                    return Err(bad("grains.n", n, ">= 1"));
+                }
+            }
+            (None, Some(fill)) => {
+                finite("grains.fill", fill)?;
+                if !(fill > 0.0 && fill < 1.0) {
+                    return Err(bad("grains.fill", fill, "0 < fill < 1"));
+                }
+            }
+        }
+        // Random loose placement cannot reach beyond ~0.8 of the drum's area.
+        let fill = self.fill_fraction();
+        if fill >= 0.8 {
+            let field = if g.n.is_some() { "grains.n" } else { "grains.fill" };
+            let value = g.n.map(|n| n.to_string()).unwrap_or_else(|| format!("{:?}", g.fill));
+            return Err(bad(
+                field,
+                value,
+                &format!("a fill fraction < 0.8 of the drum area (this one: {fill:.3})"),
+            ));
+        }
+        let c = &self.contact;
+        unit("contact.e_n", c.e_n)?;
+        unit("contact.e_n_wall", c.e_n_wall)?;
+        unit("contact.e_t", c.e_t)?;
+        non_negative("contact.mu", c.mu)?;
+        non_negative("contact.mu_wall", c.mu_wall)?;
+        let s = &self.solver;
+        positive("solver.dt", s.dt)?;
+        let d = self.mean_diameter();
+        let fastest = self.drum.rpm.iter().fold(0.0f64, |m, r| m.max(r.abs()));
+        let wall_step = Self::omega(fastest) * self.drum.radius * s.dt;
+        if wall_step >= 0.1 * d {
+            return Err(bad(
+                "solver.dt",
+                s.dt,
+                &format!(
+                    "ΩR·dt < 0.1 d: at {fastest} rpm dt < {:.3e} s",
+                    0.1 * d / (Self::omega(fastest) * self.drum.radius)
+                ),
+            ));
+        }
+        finite("solver.theta", s.theta)?;
+        if !(s.theta > 0.0 && s.theta <= 1.0) {
+            return Err(bad("solver.theta", s.theta, "in (0, 1]"));
+        }
+        positive("solver.tol", s.tol)?;
+        if s.check_every < 1 {
+            return Err(bad("solver.check_every", s.check_every, ">= 1"));
+        }
+        if s.max_checks < 1 {
+            return Err(bad("solver.max_checks", s.max_checks, ">= 1"));
+        }
+        finite("solver.relaxation", s.relaxation)?;
+        if !(s.relaxation > 0.0 && s.relaxation <= 2.0) {
+            return Err(bad("solver.relaxation", s.relaxation, "in (0, 2]"));
+        }
+        non_negative("solver.alert_d", s.alert_d)?;
+        if s.alert_d > 1.0 {
+            return Err(bad("solver.alert_d", s.alert_d, "in [0, 1] mean diameters"));
+        }
+        if !(1..=256).contains(&s.threads) {
+            return Err(bad("solver.threads", s.threads, "1 to 256"));
+        }
+        positive("solver.max_speed", s.max_speed)?;
+        let p = &self.protocol;
+        if p.runs < 1 {
+            return Err(bad("protocol.runs", p.runs, ">= 1"));
+        }
+        if p.n_frames < 1 {
+            return Err(bad("protocol.n_frames", p.n_frames, ">= 1"));
+        }
+        non_negative("protocol.transient_turns", p.transient_turns)?;
+        positive("protocol.settle_ke", p.settle_ke)?;
+        non_negative("protocol.settle_min_s", p.settle_min_s)?;
+        positive("protocol.settle_max_s", p.settle_max_s)?;
+        if p.settle_max_s < p.settle_min_s {
+            return Err(bad(
+                "protocol.settle_max_s",
+                p.settle_max_s,
+                &format!(">= protocol.settle_min_s = {}", p.settle_min_s),
+            ));
+        }
+        positive("protocol.checkpoint_s", p.checkpoint_s)?;
+        if p.frames_per_row_group < 1 {
+            return Err(bad("protocol.frames_per_row_group", p.frames_per_row_group, ">= 1"));
+        }
+        if p.frames_per_part < 1 {
+            return Err(bad("protocol.frames_per_part", p.frames_per_part, ">= 1"));
+        }
+        for &rpm in &self.drum.rpm {
+            self.steps_per_frame(rpm)?;
+        }
+        Ok(())
+    }
+}
+
+fn one_line(text: &str) -> String {
+    text.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+/// The seed of run `run` at `rpm`, from the campaign's base seed: independent of which worker
+/// or in which order runs are computed (SplitMix64 finaliser over the three inputs).
+pub fn run_seed(base: u64, rpm: f64, run: u32) -> u64 {
+    let mut z = base ^ rpm.to_bits().rotate_left(17) ^ ((run as u64) << 32 | run as u64);
+    for _ in 0..2 {
+        z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+    }
+    z
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_are_valid_and_paper_is_the_reference() {
+        let paper = DrumConfig::preset("paper").unwrap();
+        assert_eq!(paper.n_grains(), 7183);
+        assert!((paper.fill_fraction() * 2.0 - 0.775).abs() < 0.002);
+        assert_eq!(paper.steps_per_frame(2.0).unwrap(), 150);
+        assert_eq!(paper.steps_per_frame(6.0).unwrap(), 50);
+        assert_eq!(paper.steps_per_frame(12.0).unwrap(), 25);
+        let quick = DrumConfig::preset("quick").unwrap();
+        assert!(quick.n_grains() > 100 && quick.n_grains() < 1000);
+    }
+
+    #[test]
+    fn bad_fields_name_field_value_and_range() {
+        let err = DrumConfig::preset("nope").unwrap_err().0;
+        assert!(err.contains("preset") && err.contains("paper"), "{err}");
+        let mut c = DrumConfig::preset("quick").unwrap();
+        c.grains.d_min = -1e-3;
+        let err = c.validate().unwrap_err().0;
+        assert!(err.starts_with("grains.d_min = -0.001") && err.contains("> 0"), "{err}");
+        let mut c = DrumConfig::preset("quick").unwrap();
+        c.grains.n = None;
+        c.grains.fill = Some(1.2);
+        let err = c.validate().unwrap_err().0;
+        assert!(err.contains("grains.fill") && err.contains("0 < fill < 1"), "{err}");
+        let mut c = DrumConfig::preset("quick").unwrap();
+        c.contact.mu = f64::NAN;
+        assert!(c.validate().unwrap_err().0.contains("contact.mu = NaN"));
+        let mut c = DrumConfig::preset("quick").unwrap();
+        c.solver.dt = 0.01;
+        assert!(c.validate().unwrap_err().0.contains("ΩR·dt"));
+        let err = DrumConfig::from_toml("[grains]\nradius = 3").unwrap_err().0;
+        assert!(err.contains("radius"), "{err}");
+    }
+
+    #[test]
+    fn toml_and_json_round_trip() {
+        let c = DrumConfig::preset("paper").unwrap();
+        assert_eq!(DrumConfig::from_toml(&c.to_toml()).unwrap(), c);
+        assert_eq!(DrumConfig::from_json(&c.to_json()).unwrap(), c);
+    }
+
+    #[test]
+    fn run_seeds_differ() {
+        let a = run_seed(1, 6.0, 0);
+        assert_ne!(a, run_seed(1, 6.0, 1));
+        assert_ne!(a, run_seed(1, 2.0, 0));
+        assert_ne!(a, run_seed(2, 6.0, 0));
+        assert_eq!(a, run_seed(1, 6.0, 0));
+    }
+}

@@ -1,0 +1,157 @@
+//! Initial packing and settling (issue: the protocol starts from a settled random packing).
+//!
+//! Disks are dealt onto a hexagonal lattice of spacing 1.05 d_max filling the drum from the
+//! bottom up, each jittered inside its lattice cell by less than the clearance, so no two
+//! disks (and no disk and the wall) overlap. The seed decides the diameters, the jitter and
+//! which sites of the top row are used; gravity then settles the bed with the drum at rest.
+
+use rand_core::Rng;
+use rand_pcg::Pcg64Mcg;
+
+use crate::config::{ConfigError, DrumConfig};
+use crate::grains::GrainSet;
+use crate::world::{EngineError, EngineParams, World};
+
+fn uniform(rng: &mut Pcg64Mcg) -> f64 {
+    (rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+/// Places `config.n_grains()` disks without overlap in the lower part of the drum.
+pub fn pack(config: &DrumConfig, rng: &mut Pcg64Mcg) -> Result<GrainSet, ConfigError> {
+    let n = config.n_grains() as usize;
+    let big_r = config.drum.radius;
+    let (d_min, d_max) = (config.grains.d_min, config.grains.d_max);
+    let s = 1.05 * d_max;
+    let row_h = s * 3f64.sqrt() / 2.0;
+    let reach = big_r - 0.5 * s;
+    let mut rows: Vec<Vec<[f64; 2]>> = Vec::new();
+    let mut total = 0;
+    let mut k = 0;
+    while total < n {
+        let y = -reach + k as f64 * row_h;
+        if y > reach {
+            return Err(ConfigError(format!(
+                "grains.n = {n}: only {total} disks of d_max = {d_max} fit in a drum of radius \
+                 {big_r} m; allowed: fewer disks or a larger drum"
+            )));
+        }
+        let half = (reach * reach - y * y).max(0.0).sqrt();
+        let offset = if k % 2 == 0 { 0.0 } else { 0.5 * s };
+        let mut row = Vec::new();
+        let mut m = ((-half - offset) / s).ceil() as i64;
+        while offset + m as f64 * s <= half {
+            row.push([offset + m as f64 * s, y]);
+            m += 1;
+        }
+        total += row.len();
+        rows.push(row);
+        k += 1;
+    }
+    // The top row is partly used: take a random subset of its sites (Fisher–Yates).
+    let excess = total - n;
+    if let Some(top) = rows.last_mut() {
+        for i in (1..top.len()).rev() {
+            let j = (uniform(rng) * (i + 1) as f64) as usize;
+            top.swap(i, j.min(i));
+        }
+        let keep = top.len() - excess;
+        top.truncate(keep);
+        top.sort_by(|a, b| a[0].total_cmp(&b[0]));
+    }
+    let mut grains = GrainSet::default();
+    for site in rows.iter().flatten() {
+        let d = d_min + (d_max - d_min) * uniform(rng);
+        let r = 0.5 * d;
+        let clearance = 0.99 * (0.5 * s - r);
+        let (a, rho) = (uniform(rng) * std::f64::consts::TAU, clearance * uniform(rng).sqrt());
+        grains.push(site[0] + rho * a.cos(), site[1] + rho * a.sin(), r, config.grains.density);
+    }
+    Ok(grains)
+}
+
+/// The world of one run: packed from `seed`, drum at rest, ready to settle.
+pub fn build_world(config: &DrumConfig, seed: u64) -> Result<World, ConfigError> {
+    config.validate()?;
+    let mut rng = Pcg64Mcg::new(0xa02b_dbf7_bb3c_0a7a_c28f_a16a_64ab_f96d ^ seed as u128);
+    let grains = pack(config, &mut rng)?;
+    let mut world =
+        World::new(EngineParams::from_config(config), grains, seed).with_drum(config.drum.radius, 0.0);
+    world.rng = rng;
+    Ok(world)
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SettleReport {
+    pub steps: u64,
+    pub time: f64,
+    pub mean_kinetic_energy: f64,
+    pub settled: bool,
+}
+
+/// Steps with the drum at rest until the mean kinetic energy per grain falls below
+/// `settle_ke · m̄ g d̄` (after at least `settle_min_s`), or `settle_max_s` passes.
+/// `on_progress(fraction)` is called every few steps and may stop the run by returning false.
+pub fn settle(
+    world: &mut World,
+    config: &DrumConfig,
+    mut on_progress: impl FnMut(f64) -> bool,
+) -> Result<SettleReport, EngineError> {
+    let saved_omega = world.drum.map_or(0.0, |d| d.omega);
+    world.set_drum_omega(0.0);
+    let p = &config.protocol;
+    let n = world.grains.len().max(1) as f64;
+    let mean_mass = (0..world.grains.len()).map(|i| world.grains.mass(i)).sum::<f64>() / n;
+    let threshold = p.settle_ke * mean_mass * world.params.gravity * config.mean_diameter();
+    let h = world.params.dt;
+    let min_steps = (p.settle_min_s / h).ceil() as u64;
+    let max_steps = (p.settle_max_s / h).ceil().max(1.0) as u64;
+    let mut report = SettleReport { steps: 0, time: 0.0, mean_kinetic_energy: 0.0, settled: false };
+    for k in 1..=max_steps {
+        let ke = world.step()?.kinetic_energy / n;
+        report.steps = k;
+        report.mean_kinetic_energy = ke;
+        if k >= min_steps && ke < threshold {
+            report.settled = true;
+            break;
+        }
+        if k % 20 == 0 && !on_progress(k as f64 / max_steps as f64) {
+            break;
+        }
+    }
+    report.time = report.steps as f64 * h;
+    world.set_drum_omega(saved_omega);
+    Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn packing_has_no_overlap_and_depends_on_the_seed() {
+        let config = DrumConfig::preset("quick").unwrap();
+        let a = build_world(&config, 1).unwrap();
+        let b = build_world(&config, 2).unwrap();
+        let g = &a.grains;
+        assert_eq!(g.len(), config.n_grains() as usize);
+        for i in 0..g.len() {
+            let dist = (g.x[i].powi(2) + g.y[i].powi(2)).sqrt();
+            assert!(dist + g.radius[i] < config.drum.radius);
+            assert!(g.radius[i] >= 0.5 * config.grains.d_min && g.radius[i] <= 0.5 * config.grains.d_max);
+            for j in i + 1..g.len() {
+                let d = ((g.x[i] - g.x[j]).powi(2) + (g.y[i] - g.y[j]).powi(2)).sqrt();
+                assert!(d > g.radius[i] + g.radius[j], "overlap {i} {j}");
+            }
+        }
+        assert_ne!(a.grains.x, b.grains.x);
+        assert_eq!(a.grains, build_world(&config, 1).unwrap().grains);
+    }
+
+    #[test]
+    fn too_many_disks_is_a_config_error() {
+        let mut config = DrumConfig::preset("quick").unwrap();
+        config.grains.n = Some(950);
+        let err = build_world(&config, 1).err().expect("must fail");
+        assert!(err.0.contains("grains.n = 950"), "{}", err.0);
+    }
+}

@@ -1,0 +1,791 @@
+//! `World`: the grains, the walls and the Moreau–Jean θ-step (PHYSICS.md §2.1).
+//!
+//! `World::step` reads like the specification, one stage per call, in order:
+//! keep v_k → free velocities → predicted configuration q̃ → detection at q̃ → local frames,
+//! gaps and warm start → NLGS → v_{k+1} → q_{k+1} → store impulses → statistics and health.
+//! Stage timings are kept in [`StageTimes`] so benchmarks can tell where a step goes.
+//!
+//! Slots vs ids: the arrays are indexed by slot, re-sorted spatially every `resort_every`
+//! steps; the impulse cache is keyed by slot pairs and remapped when slots move. Everything a
+//! caller reads (records, contacts) is given by stable grain id.
+
+use std::time::Instant;
+
+use rand_pcg::Pcg64Mcg;
+use serde::{Deserialize, Serialize};
+
+use crate::broad_phase::CellGrid;
+use crate::config::DrumConfig;
+use crate::grains::GrainSet;
+use crate::solver::{self, BodyVel, Criteria, SolverContact, SolverSettings};
+use crate::walls::{Drum, Partner, Segment};
+
+/// Numbers the step needs, resolved from a `DrumConfig` (or set directly by tests).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EngineParams {
+    pub dt: f64,
+    pub theta: f64,
+    /// Magnitude of gravity, m/s², along −y.
+    pub gravity: f64,
+    pub e_n: f64,
+    pub e_n_wall: f64,
+    pub e_t: f64,
+    pub mu: f64,
+    pub mu_wall: f64,
+    pub tol: f64,
+    pub check_every: u32,
+    pub max_checks: u32,
+    pub relaxation: f64,
+    /// Alert distance of the broad phase, m.
+    pub alert: f64,
+    pub resort_every: u32,
+    pub threads: u32,
+    pub max_speed: f64,
+    /// Mean diameter, m: the unit of overlaps in the statistics.
+    pub mean_diameter: f64,
+}
+
+impl EngineParams {
+    pub fn from_config(c: &DrumConfig) -> Self {
+        let d = c.mean_diameter();
+        Self {
+            dt: c.solver.dt,
+            theta: c.solver.theta,
+            gravity: 9.81,
+            e_n: c.contact.e_n,
+            e_n_wall: c.contact.e_n_wall,
+            e_t: c.contact.e_t,
+            mu: c.contact.mu,
+            mu_wall: c.contact.mu_wall,
+            tol: c.solver.tol,
+            check_every: c.solver.check_every,
+            max_checks: c.solver.max_checks,
+            relaxation: c.solver.relaxation,
+            alert: c.solver.alert_d * d,
+            resort_every: c.solver.resort_every,
+            threads: c.solver.threads,
+            max_speed: c.solver.max_speed,
+            mean_diameter: d,
+        }
+    }
+
+    fn solver_settings(&self) -> SolverSettings {
+        SolverSettings {
+            tol: self.tol,
+            check_every: self.check_every,
+            max_checks: self.max_checks,
+            relaxation: self.relaxation,
+        }
+    }
+}
+
+/// Why a run stopped: always names the step and the grain or contact at fault.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("step {step}: {message}")]
+pub struct EngineError {
+    pub step: u64,
+    pub message: String,
+}
+
+/// Statistics of the last step.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct StepStats {
+    pub step: u64,
+    pub time: f64,
+    pub candidate_contacts: u32,
+    pub active_contacts: u32,
+    pub sweeps: u32,
+    pub converged: bool,
+    pub mean_dv_or: f64,
+    pub quad_dv: f64,
+    pub quad_dvr: f64,
+    /// Largest overlap −g(q̃) among active contacts, m.
+    pub max_overlap: f64,
+    pub kinetic_energy: f64,
+    /// Torque the drum exerts on the grains about its centre, N·m per m, CCW positive.
+    pub wall_torque: f64,
+    /// Power the drum gives the grains, W per m (Ω × torque).
+    pub wall_power: f64,
+    /// Sum of the forces all walls exert on the grains, N per m.
+    pub wall_force: [f64; 2],
+}
+
+/// Wall-clock seconds spent in each stage since the world was made.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StageTimes {
+    pub detect: f64,
+    pub prepare: f64,
+    pub solve: f64,
+    pub integrate: f64,
+}
+
+/// Active contacts of the last step, in solver order (cold data, for callers and records).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ContactSet {
+    pub slot_i: Vec<u32>,
+    pub partner: Vec<Partner>,
+    pub cx: Vec<f64>,
+    pub cy: Vec<f64>,
+    pub nx: Vec<f64>,
+    pub ny: Vec<f64>,
+    /// Gap at the predicted configuration q̃, m (≤ 0 for active contacts).
+    pub gap: Vec<f64>,
+    pub r_n: Vec<f64>,
+    pub r_t: Vec<f64>,
+}
+
+impl ContactSet {
+    pub fn len(&self) -> usize {
+        self.slot_i.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.slot_i.is_empty()
+    }
+    fn clear(&mut self) {
+        self.slot_i.clear();
+        self.partner.clear();
+        self.cx.clear();
+        self.cy.clear();
+        self.nx.clear();
+        self.ny.clear();
+        self.gap.clear();
+        self.r_n.clear();
+        self.r_t.clear();
+    }
+}
+
+/// Contact status as recorded: 0 open (no impulse), 1 stick, 2 slip.
+pub fn contact_status(r_n: f64, r_t: f64, mu: f64) -> u8 {
+    if r_n <= 0.0 {
+        0
+    } else if r_t.abs() >= mu * r_n * (1.0 - 1e-9) {
+        2
+    } else {
+        1
+    }
+}
+
+/// Id-ordered per-grain records of the current state (reused buffers).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct GrainRecords {
+    pub radius: Vec<f64>,
+    pub x: Vec<f64>,
+    pub y: Vec<f64>,
+    pub vx: Vec<f64>,
+    pub vy: Vec<f64>,
+    pub omega: Vec<f64>,
+    pub sxx: Vec<f64>,
+    pub sxy: Vec<f64>,
+    pub syx: Vec<f64>,
+    pub syy: Vec<f64>,
+    pub n_contacts: Vec<u16>,
+}
+
+/// Id-ordered records of the active contacts (forces in N per m).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ContactRecords {
+    pub i: Vec<i32>,
+    pub j: Vec<i32>,
+    pub cx: Vec<f64>,
+    pub cy: Vec<f64>,
+    pub nx: Vec<f64>,
+    pub ny: Vec<f64>,
+    pub gap: Vec<f64>,
+    pub f_n: Vec<f64>,
+    pub f_t: Vec<f64>,
+    pub status: Vec<u8>,
+}
+
+pub struct World {
+    pub params: EngineParams,
+    pub grains: GrainSet,
+    pub drum: Option<Drum>,
+    pub segments: Vec<Segment>,
+    pub(crate) step: u64,
+    pub(crate) rng: Pcg64Mcg,
+    pub(crate) unconverged_steps: u64,
+    /// Impulses of the last step by (slot_i << 32 | partner code), sorted: the warm start.
+    pub(crate) cache: Vec<(u64, f64, f64)>,
+    stats: StepStats,
+    times: StageTimes,
+    contacts: ContactSet,
+    solver_contacts: Vec<SolverContact>,
+    bodies: Vec<BodyVel>,
+    grid: CellGrid,
+    pairs: Vec<(u32, u32)>,
+    x_pred: Vec<f64>,
+    y_pred: Vec<f64>,
+    v_begin: Vec<BodyVel>,
+    new_cache: Vec<(u64, f64, f64)>,
+    u_scratch: Vec<[f64; 2]>,
+    pool: Option<rayon::ThreadPool>,
+}
+
+fn key(slot_i: u32, partner: Partner) -> u64 {
+    ((slot_i as u64) << 32) | partner.code() as u64
+}
+
+impl World {
+    pub fn new(params: EngineParams, grains: GrainSet, seed: u64) -> Self {
+        let pool = (params.threads > 1).then(|| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(params.threads as usize)
+                .build()
+                .expect("a rayon pool of a validated size")
+        });
+        Self {
+            params,
+            grains,
+            drum: None,
+            segments: Vec::new(),
+            step: 0,
+            rng: Pcg64Mcg::new(0xcafe_f00d_d15e_a5e5 ^ ((seed as u128) << 64 | seed as u128)),
+            unconverged_steps: 0,
+            cache: Vec::new(),
+            stats: StepStats::default(),
+            times: StageTimes::default(),
+            contacts: ContactSet::default(),
+            solver_contacts: Vec::new(),
+            bodies: Vec::new(),
+            grid: CellGrid::default(),
+            pairs: Vec::new(),
+            x_pred: Vec::new(),
+            y_pred: Vec::new(),
+            v_begin: Vec::new(),
+            new_cache: Vec::new(),
+            u_scratch: Vec::new(),
+            pool,
+        }
+    }
+
+    pub fn with_drum(mut self, radius: f64, omega: f64) -> Self {
+        self.drum = Some(Drum { radius, omega });
+        self
+    }
+
+    pub fn with_segment(mut self, a: [f64; 2], b: [f64; 2]) -> Self {
+        self.segments.push(Segment { a, b });
+        self
+    }
+
+    pub fn set_drum_omega(&mut self, omega: f64) {
+        if let Some(d) = self.drum.as_mut() {
+            d.omega = omega;
+        }
+    }
+
+    pub fn step_count(&self) -> u64 {
+        self.step
+    }
+
+    /// Simulated time, s: step count × h (never accumulated, so it stays exact).
+    pub fn time(&self) -> f64 {
+        self.step as f64 * self.params.dt
+    }
+
+    pub fn stats(&self) -> &StepStats {
+        &self.stats
+    }
+
+    pub fn stage_times(&self) -> &StageTimes {
+        &self.times
+    }
+
+    pub fn unconverged_steps(&self) -> u64 {
+        self.unconverged_steps
+    }
+
+    pub fn contacts(&self) -> &ContactSet {
+        &self.contacts
+    }
+
+    /// Advances `n` steps; stops at the first failure.
+    pub fn advance(&mut self, n: u64) -> Result<(), EngineError> {
+        for _ in 0..n {
+            self.step()?;
+        }
+        Ok(())
+    }
+
+    pub fn step(&mut self) -> Result<&StepStats, EngineError> {
+        let t0 = Instant::now();
+        self.keep_begin_velocities();
+        self.integrate_free_velocities();
+        self.predict_configuration();
+        self.detect();
+        let t1 = Instant::now();
+        self.prepare_contacts();
+        self.warm_start();
+        let t2 = Instant::now();
+        let report = solver::solve(
+            &mut self.solver_contacts,
+            &mut self.bodies,
+            &self.params.solver_settings(),
+            &mut self.u_scratch,
+        );
+        let t3 = Instant::now();
+        self.update_velocities();
+        self.integrate_positions();
+        self.store_impulses();
+        self.step += 1;
+        self.collect_stats(report.sweeps, report.converged, report.criteria);
+        self.check_health()?;
+        self.resort_if_due();
+        let t4 = Instant::now();
+        self.times.detect += (t1 - t0).as_secs_f64();
+        self.times.prepare += (t2 - t1).as_secs_f64();
+        self.times.solve += (t3 - t2).as_secs_f64();
+        self.times.integrate += (t4 - t3).as_secs_f64();
+        Ok(&self.stats)
+    }
+
+    fn keep_begin_velocities(&mut self) {
+        let g = &self.grains;
+        self.v_begin.clear();
+        self.v_begin.extend((0..g.len()).map(|i| [g.vx[i], g.vy[i], g.omega[i], 0.0]));
+        self.v_begin.push([0.0; 4]);
+    }
+
+    fn integrate_free_velocities(&mut self) {
+        // Gravity is the only external force: v_free = v_k + h g.
+        let dv = -self.params.dt * self.params.gravity;
+        self.bodies.clear();
+        self.bodies.extend(self.v_begin.iter().map(|v| [v[0], v[1] + dv, v[2], 0.0]));
+        let wall = self.bodies.len() - 1;
+        self.bodies[wall] = [0.0; 4];
+    }
+
+    fn predict_configuration(&mut self) {
+        let a = (1.0 - self.params.theta) * self.params.dt;
+        let g = &self.grains;
+        self.x_pred.clear();
+        self.y_pred.clear();
+        self.x_pred.extend((0..g.len()).map(|i| g.x[i] + a * g.vx[i]));
+        self.y_pred.extend((0..g.len()).map(|i| g.y[i] + a * g.vy[i]));
+    }
+
+    fn detect(&mut self) {
+        let cell = 2.0 * self.grains.max_radius() + self.params.alert;
+        self.grid.build(&self.x_pred, &self.y_pred, cell);
+        let (grid, x, y, r, alert, pairs) = (
+            &self.grid,
+            &self.x_pred,
+            &self.y_pred,
+            &self.grains.radius,
+            self.params.alert,
+            &mut self.pairs,
+        );
+        match &self.pool {
+            Some(pool) => pool.install(|| grid.candidate_pairs(x, y, r, alert, true, pairs)),
+            None => grid.candidate_pairs(x, y, r, alert, false, pairs),
+        }
+    }
+
+    fn warm_impulse(&self, k: u64) -> (f64, f64) {
+        match self.cache.binary_search_by_key(&k, |e| e.0) {
+            Ok(pos) => (self.cache[pos].1, self.cache[pos].2),
+            Err(_) => (0.0, 0.0),
+        }
+    }
+
+    /// Local frames, gaps, Delassus diagonals and constant velocity terms of the active
+    /// contacts; wall contacts first (PHYSICS.md §2.5), then grain pairs in (i, j) order.
+    fn prepare_contacts(&mut self) {
+        let n = self.grains.len();
+        let wall_body = n as u32;
+        self.solver_contacts.clear();
+        self.contacts.clear();
+        let mut candidates = self.pairs.len() as u32;
+        let p = &self.params;
+        let g = &self.grains;
+        for i in 0..n {
+            let (xi, yi, ri) = (self.x_pred[i], self.y_pred[i], g.radius[i]);
+            let mut walls: [(Partner, f64, [f64; 2], f64); 8] = [(Partner::Drum, 0.0, [0.0; 2], 0.0); 8];
+            let mut n_walls = 0;
+            if let Some(drum) = &self.drum {
+                let dist = (xi * xi + yi * yi).sqrt();
+                let gap = drum.radius - dist - ri;
+                if gap < p.alert && dist > 0.0 {
+                    // n points from the wall into the grain; the wall moves at Ω ẑ × c.
+                    let nrm = [-xi / dist, -yi / dist];
+                    let wall_ut = drum.omega * (dist + ri);
+                    walls[n_walls] = (Partner::Drum, gap, nrm, wall_ut);
+                    n_walls += 1;
+                }
+            }
+            for (k, s) in self.segments.iter().enumerate() {
+                let c = s.closest_point([xi, yi]);
+                let (dx, dy) = (xi - c[0], yi - c[1]);
+                let dist = (dx * dx + dy * dy).sqrt();
+                let gap = dist - ri;
+                if gap < p.alert && dist > 0.0 && n_walls < walls.len() {
+                    walls[n_walls] = (Partner::Segment(k as u32), gap, [dx / dist, dy / dist], 0.0);
+                    n_walls += 1;
+                }
+            }
+            candidates += n_walls as u32;
+            for &(partner, gap, nrm, wall_ut) in &walls[..n_walls] {
+                if gap > 0.0 {
+                    continue;
+                }
+                let v = self.v_begin[i];
+                let mi = g.inv_mass[i];
+                let u_minus_n = v[0] * nrm[0] + v[1] * nrm[1];
+                let u_minus_t = -v[0] * nrm[1] + v[1] * nrm[0] - ri * v[2] + wall_ut;
+                let (r_n, r_t) = self.warm_impulse(key(i as u32, partner));
+                self.solver_contacts.push(SolverContact {
+                    i: i as u32,
+                    j: wall_body,
+                    nx: nrm[0],
+                    ny: nrm[1],
+                    ri,
+                    rj: 0.0,
+                    mi,
+                    mj: 0.0,
+                    ai: ri * g.inv_inertia[i],
+                    aj: 0.0,
+                    w_nn: mi,
+                    inv_w_nn: 1.0 / mi,
+                    mu: p.mu_wall,
+                    u_const_n: p.e_n_wall * u_minus_n,
+                    u_const_t: wall_ut + p.e_t * u_minus_t,
+                    r_n,
+                    r_t,
+                });
+                self.contacts.slot_i.push(i as u32);
+                self.contacts.partner.push(partner);
+                self.contacts.cx.push(xi - ri * nrm[0]);
+                self.contacts.cy.push(yi - ri * nrm[1]);
+                self.contacts.nx.push(nrm[0]);
+                self.contacts.ny.push(nrm[1]);
+                self.contacts.gap.push(gap);
+            }
+        }
+        for &(i, j) in &self.pairs {
+            let (iu, ju) = (i as usize, j as usize);
+            let (dx, dy) = (self.x_pred[iu] - self.x_pred[ju], self.y_pred[iu] - self.y_pred[ju]);
+            let dist = (dx * dx + dy * dy).sqrt();
+            let (ri, rj) = (g.radius[iu], g.radius[ju]);
+            let gap = dist - ri - rj;
+            if gap > 0.0 || dist == 0.0 {
+                continue;
+            }
+            let nrm = [dx / dist, dy / dist];
+            let (vi, vj) = (self.v_begin[iu], self.v_begin[ju]);
+            let (dvx, dvy) = (vi[0] - vj[0], vi[1] - vj[1]);
+            let u_minus_n = dvx * nrm[0] + dvy * nrm[1];
+            let u_minus_t = -dvx * nrm[1] + dvy * nrm[0] - ri * vi[2] - rj * vj[2];
+            let (mi, mj) = (g.inv_mass[iu], g.inv_mass[ju]);
+            let w_nn = mi + mj;
+            let (r_n, r_t) = self.warm_impulse(key(i, Partner::Grain(j)));
+            self.solver_contacts.push(SolverContact {
+                i,
+                j,
+                nx: nrm[0],
+                ny: nrm[1],
+                ri,
+                rj,
+                mi,
+                mj,
+                ai: ri * g.inv_inertia[iu],
+                aj: rj * g.inv_inertia[ju],
+                w_nn,
+                inv_w_nn: 1.0 / w_nn,
+                mu: p.mu,
+                u_const_n: p.e_n * u_minus_n,
+                u_const_t: p.e_t * u_minus_t,
+                r_n,
+                r_t,
+            });
+            self.contacts.slot_i.push(i);
+            self.contacts.partner.push(Partner::Grain(j));
+            self.contacts.cx.push(self.x_pred[iu] - ri * nrm[0]);
+            self.contacts.cy.push(self.y_pred[iu] - ri * nrm[1]);
+            self.contacts.nx.push(nrm[0]);
+            self.contacts.ny.push(nrm[1]);
+            self.contacts.gap.push(gap);
+        }
+        self.stats.candidate_contacts = candidates;
+    }
+
+    fn warm_start(&mut self) {
+        for c in &self.solver_contacts {
+            let px = c.r_n * c.nx - c.r_t * c.ny;
+            let py = c.r_n * c.ny + c.r_t * c.nx;
+            let bi = &mut self.bodies[c.i as usize];
+            bi[0] += c.mi * px;
+            bi[1] += c.mi * py;
+            bi[2] -= c.ai * c.r_t;
+            let bj = &mut self.bodies[c.j as usize];
+            bj[0] -= c.mj * px;
+            bj[1] -= c.mj * py;
+            bj[2] -= c.aj * c.r_t;
+        }
+    }
+
+    fn update_velocities(&mut self) {
+        let g = &mut self.grains;
+        for i in 0..g.len() {
+            let b = self.bodies[i];
+            g.vx[i] = b[0];
+            g.vy[i] = b[1];
+            g.omega[i] = b[2];
+        }
+    }
+
+    fn integrate_positions(&mut self) {
+        let h = self.params.dt;
+        let (a, b) = ((1.0 - self.params.theta) * h, self.params.theta * h);
+        let g = &mut self.grains;
+        for i in 0..g.len() {
+            let v0 = self.v_begin[i];
+            g.x[i] += a * v0[0] + b * g.vx[i];
+            g.y[i] += a * v0[1] + b * g.vy[i];
+            g.angle[i] += a * v0[2] + b * g.omega[i];
+        }
+    }
+
+    fn store_impulses(&mut self) {
+        self.new_cache.clear();
+        for (k, c) in self.solver_contacts.iter().enumerate() {
+            self.new_cache.push((key(self.contacts.slot_i[k], self.contacts.partner[k]), c.r_n, c.r_t));
+        }
+        // Walls come first in solver order, so the keys need one sort to be searchable.
+        self.new_cache.sort_unstable_by_key(|e| e.0);
+        std::mem::swap(&mut self.cache, &mut self.new_cache);
+        self.contacts.r_n.clear();
+        self.contacts.r_t.clear();
+        self.contacts.r_n.extend(self.solver_contacts.iter().map(|c| c.r_n));
+        self.contacts.r_t.extend(self.solver_contacts.iter().map(|c| c.r_t));
+    }
+
+    fn collect_stats(&mut self, sweeps: u32, converged: bool, criteria: Criteria) {
+        if !converged {
+            self.unconverged_steps += 1;
+        }
+        let h = self.params.dt;
+        let mut torque = 0.0;
+        let mut force = [0.0, 0.0];
+        let mut max_overlap: f64 = 0.0;
+        for k in 0..self.contacts.len() {
+            max_overlap = max_overlap.max(-self.contacts.gap[k]);
+            let partner = self.contacts.partner[k];
+            if partner.is_wall() {
+                let (nx, ny) = (self.contacts.nx[k], self.contacts.ny[k]);
+                let (r_n, r_t) = (self.contacts.r_n[k], self.contacts.r_t[k]);
+                let f = [(r_n * nx - r_t * ny) / h, (r_n * ny + r_t * nx) / h];
+                force[0] += f[0];
+                force[1] += f[1];
+                if partner == Partner::Drum {
+                    torque += self.contacts.cx[k] * f[1] - self.contacts.cy[k] * f[0];
+                }
+            }
+        }
+        let omega = self.drum.map_or(0.0, |d| d.omega);
+        self.stats = StepStats {
+            step: self.step,
+            time: self.time(),
+            candidate_contacts: self.stats.candidate_contacts,
+            active_contacts: self.contacts.len() as u32,
+            sweeps,
+            converged,
+            mean_dv_or: criteria.mean_dv_or,
+            quad_dv: criteria.quad_dv,
+            quad_dvr: criteria.quad_dvr,
+            max_overlap,
+            kinetic_energy: self.grains.kinetic_energy(),
+            wall_torque: torque,
+            wall_power: torque * omega,
+            wall_force: force,
+        };
+    }
+
+    fn check_health(&self) -> Result<(), EngineError> {
+        let g = &self.grains;
+        let fail = |message: String| Err(EngineError { step: self.step, message });
+        let vmax2 = self.params.max_speed * self.params.max_speed;
+        for i in 0..g.len() {
+            let id = g.id[i];
+            let values = [g.x[i], g.y[i], g.vx[i], g.vy[i], g.omega[i]];
+            if values.iter().any(|v| !v.is_finite()) {
+                return fail(format!(
+                    "grain {id} has a non-finite state (x={}, y={}, vx={}, vy={}, omega={}): \
+                     solver breakdown",
+                    values[0], values[1], values[2], values[3], values[4]
+                ));
+            }
+            let v2 = g.vx[i] * g.vx[i] + g.vy[i] * g.vy[i];
+            if v2 > vmax2 {
+                return fail(format!(
+                    "grain {id} moves at {:.3} m/s, beyond solver.max_speed = {} m/s",
+                    v2.sqrt(),
+                    self.params.max_speed
+                ));
+            }
+            if let Some(drum) = &self.drum {
+                let dist = (g.x[i] * g.x[i] + g.y[i] * g.y[i]).sqrt();
+                if dist > drum.radius {
+                    return fail(format!(
+                        "grain {id} left the drum: its centre is {dist:.6} m from the axis, \
+                         radius {} m",
+                        drum.radius
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn resort_if_due(&mut self) {
+        let every = self.params.resort_every as u64;
+        if every == 0 || self.step % every != 0 || self.grains.len() < 2 {
+            return;
+        }
+        let cells = self.grid.cell_of();
+        if cells.len() != self.grains.len() {
+            return;
+        }
+        let mut order: Vec<u32> = (0..self.grains.len() as u32).collect();
+        order.sort_by_key(|&s| (cells[s as usize], s));
+        self.apply_order(&order);
+    }
+
+    /// Moves slot `order[k]` to slot `k` and remaps the warm-start cache.
+    pub(crate) fn apply_order(&mut self, order: &[u32]) {
+        let mut new_slot = vec![0u32; order.len()];
+        for (k, &old) in order.iter().enumerate() {
+            new_slot[old as usize] = k as u32;
+        }
+        self.grains.permute(order);
+        let n_seg = self.segments.len() as u32;
+        for e in self.cache.iter_mut() {
+            let i = new_slot[(e.0 >> 32) as usize];
+            let partner = match Partner::from_code(e.0 as u32, n_seg) {
+                Partner::Grain(j) => Partner::Grain(new_slot[j as usize]),
+                wall => wall,
+            };
+            // A pair keeps (R_n, R_t) when its two ends swap: n and t both flip sign.
+            e.0 = match partner {
+                Partner::Grain(j) if j < i => key(j, Partner::Grain(i)),
+                _ => key(i, partner),
+            };
+        }
+        self.cache.sort_unstable_by_key(|e| e.0);
+        // The last step's contacts now refer to old slots: remap them too.
+        for k in 0..self.contacts.len() {
+            self.contacts.slot_i[k] = new_slot[self.contacts.slot_i[k] as usize];
+            if let Partner::Grain(j) = self.contacts.partner[k] {
+                self.contacts.partner[k] = Partner::Grain(new_slot[j as usize]);
+            }
+        }
+        let xp: Vec<f64> = order.iter().map(|&s| self.x_pred[s as usize]).collect();
+        let yp: Vec<f64> = order.iter().map(|&s| self.y_pred[s as usize]).collect();
+        self.x_pred = xp;
+        self.y_pred = yp;
+    }
+
+    /// Per-grain records by id: state, contact moment S = Σ ℓ ⊗ f (f = impulse / h, ℓ from
+    /// the grain's centre at q̃ to the contact point) and the number of loaded contacts.
+    pub fn grain_records(&self, out: &mut GrainRecords) {
+        let g = &self.grains;
+        let n = g.len();
+        for v in [
+            &mut out.radius,
+            &mut out.x,
+            &mut out.y,
+            &mut out.vx,
+            &mut out.vy,
+            &mut out.omega,
+            &mut out.sxx,
+            &mut out.sxy,
+            &mut out.syx,
+            &mut out.syy,
+        ] {
+            v.clear();
+            v.resize(n, 0.0);
+        }
+        out.n_contacts.clear();
+        out.n_contacts.resize(n, 0);
+        for s in 0..n {
+            let id = g.id[s] as usize;
+            out.radius[id] = g.radius[s];
+            out.x[id] = g.x[s];
+            out.y[id] = g.y[s];
+            out.vx[id] = g.vx[s];
+            out.vy[id] = g.vy[s];
+            out.omega[id] = g.omega[s];
+        }
+        let h = self.params.dt;
+        let c = &self.contacts;
+        let predicted = self.x_pred.len() == n;
+        for k in 0..c.len() {
+            let (r_n, r_t) = (c.r_n[k], c.r_t[k]);
+            if r_n == 0.0 && r_t == 0.0 {
+                continue;
+            }
+            let (nx, ny) = (c.nx[k], c.ny[k]);
+            let f = [(r_n * nx - r_t * ny) / h, (r_n * ny + r_t * nx) / h];
+            let mut add = |slot: usize, sign: f64| {
+                let id = g.id[slot] as usize;
+                let (px, py) = if predicted {
+                    (self.x_pred[slot], self.y_pred[slot])
+                } else {
+                    (g.x[slot], g.y[slot])
+                };
+                let l = [c.cx[k] - px, c.cy[k] - py];
+                out.sxx[id] += sign * l[0] * f[0];
+                out.sxy[id] += sign * l[0] * f[1];
+                out.syx[id] += sign * l[1] * f[0];
+                out.syy[id] += sign * l[1] * f[1];
+                out.n_contacts[id] = out.n_contacts[id].saturating_add(1);
+            };
+            add(c.slot_i[k] as usize, 1.0);
+            if let Partner::Grain(j) = c.partner[k] {
+                add(j as usize, -1.0);
+            }
+        }
+    }
+
+    /// The active contacts by grain id (j = −1 drum, −2−k segment k), forces in N per m.
+    pub fn contact_records(&self, out: &mut ContactRecords) {
+        let c = &self.contacts;
+        let g = &self.grains;
+        let h = self.params.dt;
+        *out = ContactRecords::default();
+        for k in 0..c.len() {
+            let (j, mu) = match c.partner[k] {
+                Partner::Grain(j) => (g.id[j as usize] as i32, self.params.mu),
+                Partner::Drum => (-1, self.params.mu_wall),
+                Partner::Segment(s) => (-2 - s as i32, self.params.mu_wall),
+            };
+            out.i.push(g.id[c.slot_i[k] as usize] as i32);
+            out.j.push(j);
+            out.cx.push(c.cx[k]);
+            out.cy.push(c.cy[k]);
+            out.nx.push(c.nx[k]);
+            out.ny.push(c.ny[k]);
+            out.gap.push(c.gap[k]);
+            out.f_n.push(c.r_n[k] / h);
+            out.f_t.push(c.r_t[k] / h);
+            out.status.push(contact_status(c.r_n[k], c.r_t[k], mu));
+        }
+    }
+
+    /// Angle of the free surface from the horizontal, degrees, positive when the bed is raised
+    /// on the side the drum carries it to for CCW rotation (+x). For a bed with a flat surface
+    /// in a circle, the line from the axis to the bed's centroid is perpendicular to the surface.
+    pub fn surface_angle_deg(&self) -> f64 {
+        let g = &self.grains;
+        let (mut sx, mut sy, mut sm) = (0.0, 0.0, 0.0);
+        for i in 0..g.len() {
+            let m = 1.0 / g.inv_mass[i];
+            sx += m * g.x[i];
+            sy += m * g.y[i];
+            sm += m;
+        }
+        if sm == 0.0 {
+            return 0.0;
+        }
+        (sx / sm).atan2(-(sy / sm)).to_degrees()
+    }
+}
