@@ -248,19 +248,10 @@ def _surface_pass(ds: Dataset, info: SpeedInfo) -> tuple[pl.DataFrame, pl.DataFr
     lf = ds.scan("grains", info.rpm)
     assert lf is not None
     r = pl.col("radius").cast(pl.Float64)
-    base = lf.select(
-        "run",
-        "frame",
-        (r * r).alias("r2"),
-        (r / d).alias("r_d"),
-        pl.col("x"),
-        pl.col("y"),
-    )
-    per_frame = base.group_by("run", "frame").agg(
-        pl.col("r2").sum().alias("a"),
-        (pl.col("r2") * pl.col("x")).sum().alias("ax"),
-        (pl.col("r2") * pl.col("y")).sum().alias("ay"),
-        pl.col("r_d").max().alias("r_max_d"),
+    base = lf.select((r * r).alias("r2"), pl.col("x"), pl.col("y"))
+    per_run = lf.group_by("run").agg(
+        pl.col("frame").n_unique().alias("frames"),
+        (pl.col("radius").max().cast(pl.Float64) / d).alias("r_max_d"),
     )
     lab_grid = (
         base.with_columns(
@@ -268,9 +259,13 @@ def _surface_pass(ds: Dataset, info: SpeedInfo) -> tuple[pl.DataFrame, pl.DataFr
             (pl.col("y") / d + 0.5).floor().cast(pl.Int32).alias("jy"),
         )
         .group_by("jx", "jy")
-        .agg((pl.col("r2") * (math.pi / (d * d))).sum().alias("area_d2"))
+        .agg(
+            (pl.col("r2") * (math.pi / (d * d))).sum().alias("area_d2"),
+            (pl.col("r2") * pl.col("x")).sum().alias("ax"),
+            (pl.col("r2") * pl.col("y")).sum().alias("ay"),
+        )
     )
-    frames, grid = _collect_all([per_frame, lab_grid])
+    frames, grid = _collect_all([per_run, lab_grid])
     return frames, grid
 
 
@@ -334,11 +329,10 @@ def measure_surface(ds: Dataset, info: SpeedInfo) -> SpeedInfo:
     """Fill ``info`` with frames per run, the largest radius and the measured surface angle."""
     frames, grid = _surface_pass(ds, info)
     info.frames_per_run = {
-        int(run): int(n)
-        for run, n in frames.group_by("run").len().sort("run").iter_rows()
+        int(run): int(n) for run, n in frames.sort("run").select("run", "frames").iter_rows()
     }
     info.max_radius_d = float(frames["r_max_d"].max())  # type: ignore[arg-type]
-    a, ax, ay = (float(frames[c].sum()) for c in ("a", "ax", "ay"))
+    a, ax, ay = (float(grid[c].sum()) for c in ("area_d2", "ax", "ay"))
     cx, cy = ax / a, ay / a
     if math.hypot(cx, cy) < 1e-12 * info.drum_radius:
         raise DatasetError(
@@ -358,8 +352,16 @@ def measure_surface(ds: Dataset, info: SpeedInfo) -> SpeedInfo:
 # --- pass 2: the field sums -------------------------------------------------------------------
 
 
-def field_sums_query(lf: pl.LazyFrame, info: SpeedInfo, cell: float) -> pl.LazyFrame:
-    """The lazy per-(run, cell) sums of one speed (all expressions, no Python per row)."""
+OVERLAP_COLUMNS = ("seg_l", "seg_r", "seg_d", "seg_u", "k_ld", "k_lu", "k_rd", "k_ru")
+
+
+def field_sums_query(lf: pl.LazyFrame, info: SpeedInfo, cell: float, *, exact: bool = True
+                     ) -> pl.LazyFrame:
+    """The lazy per-(run, cell) sums of one speed (all expressions, no Python per row).
+
+    ``exact=False`` skips the overlap primitives (ν by centre binning), which costs about half
+    of the row work; the primitive columns are then filled with zeros after the collect.
+    """
     e_x, e_z = info.basis()
     d = info.mean_diameter
     om = info.omega
@@ -392,7 +394,16 @@ def field_sums_query(lf: pl.LazyFrame, info: SpeedInfo, cell: float) -> pl.LazyF
             )
         ],
     )
-    rows = add_overlap_primitives(rows, cell)
+    if exact:
+        rows = add_overlap_primitives(rows, cell)
+    else:
+        ixf = (pl.col("x_d") / cell + 0.5).floor()
+        izf = (pl.col("z_d") / cell + 0.5).floor()
+        rows = rows.with_columns(
+            ixf.cast(pl.Int32).alias("ix"),
+            izf.cast(pl.Int32).alias("iz"),
+            (pl.col("r_d") ** 2 * math.pi).alias("area"),
+        )
     m, ux, uz = pl.col("m"), pl.col("ux"), pl.col("uz")
     return rows.group_by("run", "ix", "iz").agg(
         pl.len().alias("n"),
@@ -406,10 +417,7 @@ def field_sums_query(lf: pl.LazyFrame, info: SpeedInfo, cell: float) -> pl.LazyF
         (m * uz * uz).sum().alias("m_uz_uz"),
         *[
             pl.col(c).sum()
-            for c in (
-                "s_xx", "s_xz", "s_zx", "s_zz", "area",
-                "seg_l", "seg_r", "seg_d", "seg_u", "k_ld", "k_lu", "k_rd", "k_ru",
-            )
+            for c in ("s_xx", "s_xz", "s_zx", "s_zz", "area", *(OVERLAP_COLUMNS if exact else ()))
         ],
     )
 
@@ -434,13 +442,18 @@ def accumulate(
     cell: float = 1.0,
     *,
     surface_angle_deg: float | dict[float, float] | None = None,
+    nu_binning: str = "exact",
     progress: Callable[[str], None] | None = None,
 ) -> CellSums:
     """Stream the grains of every complete run into per-(rpm, run, cell) sums.
 
     ``surface_angle_deg`` overrides the measured surface (one angle, or one per speed); by default
-    it is measured from the data (see :func:`measure_surface`).
+    it is measured from the data (see :func:`measure_surface`). ``nu_binning`` is ``"exact"``
+    (disk–cell overlap areas) or ``"centre"`` (each grain's area in the cell of its centre).
     """
+    if nu_binning not in ("exact", "centre"):
+        raise ValueError(f"nu_binning: expected 'exact' or 'centre', got {nu_binning!r}")
+    exact = nu_binning == "exact"
     if not (cell > 0 and math.isfinite(cell)):
         raise ValueError(f"cell: expected a positive cell side in mean diameters, got {cell!r}")
     ds = open_dataset(dataset)
@@ -456,7 +469,7 @@ def accumulate(
                 surface_angle_deg[rpm] if isinstance(surface_angle_deg, dict)
                 else surface_angle_deg
             )
-        if not info.max_radius_d < cell:
+        if exact and not info.max_radius_d < cell:
             raise ValueError(
                 f"cell: {cell} d is not larger than the largest grain radius "
                 f"({info.max_radius_d:.3f} d); exact overlaps need cell > r_max"
@@ -465,14 +478,17 @@ def accumulate(
             progress(f"rpm={rpm_label(rpm)}: fields")
         lf = ds.scan("grains", rpm)
         assert lf is not None
-        part = _collect(field_sums_query(lf, info, cell))
+        part = _collect(field_sums_query(lf, info, cell, exact=exact))
+        if not exact:
+            part = part.with_columns(pl.lit(0.0).alias(c) for c in OVERLAP_COLUMNS)
         rows += int(part["n"].sum())
         tables.append(part.with_columns(pl.lit(rpm, pl.Float64).alias("rpm")))
         speeds[rpm] = info
     sums = pl.concat(tables).select("rpm", "run", "ix", "iz", *SUM_COLUMNS).sort(
         "rpm", "run", "ix", "iz"
     )
-    return CellSums(sums=sums, speeds=speeds, cell=cell, source=str(ds.root), rows=rows)
+    return CellSums(sums=sums, speeds=speeds, cell=cell, source=str(ds.root), rows=rows,
+                    extras={"nu_binning": nu_binning})
 
 
 # --- the public entry point -------------------------------------------------------------------
@@ -496,6 +512,7 @@ class GrainScaleFields:
                 rpm_label(r): s.surface_angle_deg for r, s in self.sums.speeds.items()
             },
             "cell_d": self.sums.cell,
+            "nu_binning": self.sums.extras.get("nu_binning", "exact"),
             "strain_rate_convention": self.convention,
             "nu_min": self.nu_min,
             "min_samples": self.min_samples,
@@ -525,6 +542,7 @@ def grain_scale_fields(
     nu_min: float = 0.1,
     min_samples: int = 1,
     surface_angle_deg: float | dict[float, float] | None = None,
+    nu_binning: str = "exact",
     progress: Callable[[str], None] | None = None,
 ) -> GrainScaleFields:
     """Grain-scale Eulerian fields of every speed of a dataset (PHYSICS.md §4).
@@ -539,7 +557,8 @@ def grain_scale_fields(
         raise ValueError(
             f"strain_rate_convention: expected 'study' or 'jop', got {strain_rate_convention!r}"
         )
-    sums = accumulate(dataset, cell, surface_angle_deg=surface_angle_deg, progress=progress)
+    sums = accumulate(dataset, cell, surface_angle_deg=surface_angle_deg, nu_binning=nu_binning,
+                      progress=progress)
     table = fields_table(sums, convention=strain_rate_convention, nu_min=nu_min,
                          min_samples=min_samples)
     return GrainScaleFields(table, sums, strain_rate_convention, nu_min, min_samples)
