@@ -32,9 +32,13 @@ def jop_mu(i: np.ndarray | float, mu_s: float, mu_2: float, i0: float) -> np.nda
     return mu_s + (mu_2 - mu_s) / (i0 / i + 1.0)
 
 
-def fit_mu_of_i(i: np.ndarray, mu: np.ndarray, w: np.ndarray | None = None
-                ) -> tuple[float, float, float]:
-    """Weighted least-squares (μ_s, μ_2, I₀); NaNs if fewer than 4 usable points."""
+def fit_mu_of_i(i: np.ndarray, mu: np.ndarray, w: np.ndarray | None = None,
+                start: tuple[float, float, float] | None = None) -> tuple[float, float, float]:
+    """Weighted least-squares (μ_s, μ_2, I₀); NaNs if fewer than 4 usable points.
+
+    ``start`` (e.g. the fit of the full data, for bootstrap refits) replaces the data-driven
+    starting point. Evaluations are capped: where the data do not constrain I₀ (I range too
+    narrow) the optimum is flat and the bootstrap interval shows it."""
     ok = np.isfinite(i) & np.isfinite(mu) & (i > 0)
     if w is not None:
         ok &= np.isfinite(w) & (w > 0)
@@ -47,10 +51,20 @@ def fit_mu_of_i(i: np.ndarray, mu: np.ndarray, w: np.ndarray | None = None
         return sw * (jop_mu(i, p[0], p[0] + p[1], math.exp(p[2])) - mu)
 
     lo, hi = float(np.percentile(mu, 5)), float(np.percentile(mu, 95))
-    start = np.array([max(lo, 0.0), max(hi - lo, 1e-3), math.log(float(np.median(i)))])
+    x0 = np.array([max(lo, 0.0), max(hi - lo, 1e-3), math.log(float(np.median(i)))])
+    if start is not None and all(np.isfinite(start)) and start[2] > 0:
+        x0 = np.array([start[0], max(start[1] - start[0], 1e-6),
+                       min(max(math.log(start[2]), -29.0), 9.0)])
+
+    def jac(p: np.ndarray) -> np.ndarray:
+        i0 = math.exp(p[2])
+        q = 1.0 / (i0 / i + 1.0)  # ∂μ/∂Δ
+        return sw[:, None] * np.stack(
+            [np.ones_like(i), q, -p[1] * q * q * (i0 / i)], axis=1)
+
     res = optimize.least_squares(
-        residual, start, bounds=([-np.inf, 0.0, -30.0], [np.inf, np.inf, 10.0]),
-        x_scale="jac", max_nfev=2000,
+        residual, x0, jac=jac, bounds=([-np.inf, 0.0, -30.0], [np.inf, np.inf, 10.0]),
+        x_scale="jac", max_nfev=300,
     )
     mu_s, dmu, log_i0 = res.x
     return float(mu_s), float(mu_s + dmu), float(math.exp(log_i0))
@@ -78,17 +92,19 @@ def _x0_profile(f: dict[str, np.ndarray], stack: RunStack) -> dict[str, Any]:
 
 
 def _one_fit(f: dict[str, np.ndarray], stack: RunStack, cell: float, nu_min: float,
-             nu_dense: float) -> dict[str, Any]:
+             nu_dense: float, start: dict[str, Any] | None = None) -> dict[str, Any]:
     valid = (f["nu"] >= nu_min) & np.isfinite(f["mu"]) & np.isfinite(f["I"]) & (f["I"] > 0)
     w = f["n_samples"].astype(float)
-    mu_all = fit_mu_of_i(f["I"][valid], f["mu"][valid], w[valid])
+    s_all = start["mu"] if start else None
+    s_x0 = start["mu_x0"] if start else None
+    mu_all = fit_mu_of_i(f["I"][valid], f["mu"][valid], w[valid], s_all)
     nu_ok = np.isfinite(f["I"]) & (f["I"] > 0)
     nu_fit = fit_nu_of_i(f["I"][nu_ok], f["nu"][nu_ok], w[nu_ok], nu_dense)
     col = -stack.ix0
     mu_x0: tuple[float, float, float] = (math.nan, math.nan, math.nan)
     if 0 <= col < stack.shape[0]:
         v0 = valid[col]
-        mu_x0 = fit_mu_of_i(f["I"][col][v0], f["mu"][col][v0], w[col][v0])
+        mu_x0 = fit_mu_of_i(f["I"][col][v0], f["mu"][col][v0], w[col][v0], s_x0)
     prof = _x0_profile(f, stack)
     pf: dict[str, Any] = {}
     if prof:
@@ -132,7 +148,7 @@ def speed_fits(
             for _ in range(n_boot):
                 wts = rng.multinomial(n_runs, np.full(n_runs, 1.0 / n_runs)).astype(float)
                 fb = fields_of_speed(stack, info, cell, weights=wts, **kw)
-                boots.append(_one_fit(fb, stack, cell, nu_min, nu_dense))
+                boots.append(_one_fit(fb, stack, cell, nu_min, nu_dense, start=best))
         per_run = []
         for k in range(n_runs):
             wts = np.zeros(n_runs)

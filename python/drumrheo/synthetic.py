@@ -294,3 +294,42 @@ def write_lattice_dataset(
                     xk, zk, drum=drum, surface_angle_deg=angle, omega=om, **kw)))
             write_run(root, drum, rpm, run, frames, n_frames=n_frames, parts=parts, seed=run)
     return root
+
+
+def write_flowing_drum(
+    root: str | Path,
+    *,
+    speeds: Iterable[float] = (2.0, 6.0),
+    runs: int = 3,
+    n_frames: int = 2,
+    drum: SyntheticDrum | None = None,
+    mu_law: tuple[float, float, float] = (0.3, 0.8, 0.05),
+    seed: int = 0,
+) -> Path:
+    """A plausible drum for end-to-end tests and demos: a flowing layer of 6 d over an
+    exponentially creeping bed (ξ = 1.5 d), hydrostatic pressure, shear stress from μ(I)
+    (study convention) with a few per-cent noise per run. Not a simulation."""
+    drum = drum or SyntheticDrum()
+    rng = np.random.default_rng(seed)
+    z0, xi = -6.0, 1.5
+    mu_s, mu_2, i0 = mu_law
+    d = drum.mean_diameter
+
+    def fn(x: np.ndarray, z: np.ndarray, rpm: float, run: int, frame: int) -> dict[str, Any]:
+        om = abs(omega_of(rpm))
+        u0 = om * abs(z0) * d
+        b = 0.02 * u0  # m/s per d in the flowing layer
+        ux = np.where(z >= z0, u0 + b * (z - z0), u0 * np.exp((z - z0) / xi))
+        dudz = np.where(z >= z0, b, u0 / xi * np.exp((z - z0) / xi)) / d  # 1/s
+        p = drum.density * 0.8 * drum.gravity * d * (0.5 - z)  # Pa
+        i = 0.5 * np.abs(dudz) * d / np.sqrt(p / drum.density)
+        mu = (mu_s + (mu_2 - mu_s) / (i0 / np.maximum(i, 1e-12) + 1.0)) * (
+            1 + 0.03 * rng.standard_normal(len(z)))
+        area = d * d
+        return {"ux": ux + 1e-4 * u0 * rng.standard_normal(len(z)),
+                "radius_d": rng.uniform(0.45, 0.5, len(z)),
+                "s_ab": {"xx": -p * area, "zz": -p * area, "xz": mu * p * area,
+                         "zx": mu * p * area}}
+
+    return write_lattice_dataset(root, fn, drum=drum, speeds=speeds, runs=runs,
+                                 n_frames=n_frames)

@@ -1,0 +1,309 @@
+"""Figures 1–6 of PHYSICS.md §5 (matplotlib, Agg) and `drumrheo figures RESULTS`.
+
+Every figure function takes the analysis results and returns a Figure (never shows it); speeds
+are colour-coded the same way everywhere; the strain-rate convention is written on every axis
+that depends on it. :func:`render_figures` writes ``figures/fig<k>_*.png`` at 150 dpi, the tables
+behind them as CSV, and ``report.html``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import polars as pl
+import pyarrow.parquet as pq
+from matplotlib.figure import Figure
+
+from drumrheo.errors import DatasetError
+from drumrheo.rheology import jop_mu
+
+DPI = 150
+CONVENTION_LABEL = {
+    "study": "study convention: γ̇ = ½(∇u+∇uᵀ)",
+    "jop": "Jop convention: γ̇ = ∇u+∇uᵀ",
+}
+
+
+@dataclass
+class Results:
+    """What `drumrheo analyze` wrote, loaded back."""
+
+    root: Path
+    fields: pl.DataFrame
+    profiles: pl.DataFrame
+    fits: dict[str, Any]
+    meta: dict[str, Any]
+    summary: dict[str, Any]
+
+    @property
+    def speeds(self) -> list[float]:
+        return sorted(set(self.fields["rpm"].to_list()))
+
+    @property
+    def convention(self) -> str:
+        return str(self.meta.get("strain_rate_convention", "study"))
+
+    def colour(self, rpm: float) -> Any:
+        return plt.get_cmap("viridis")(
+            0.15 + 0.7 * self.speeds.index(rpm) / max(1, len(self.speeds) - 1))
+
+    def i_label(self) -> str:
+        return f"I = |γ̇ᵈ| d / √(P/ρ)  ({CONVENTION_LABEL[self.convention]})"
+
+
+def load_results(results_dir: str | Path) -> Results:
+    root = Path(results_dir)
+    needed = ["fields.parquet", "profiles.parquet", "fits.json"]
+    missing = [n for n in needed if not (root / n).exists()]
+    if missing:
+        raise DatasetError(f"{root}: not an analysis results directory (missing "
+                           f"{', '.join(missing)}; run `drumrheo analyze` first)")
+    raw = pq.read_schema(root / "fields.parquet").metadata or {}
+    meta = json.loads(raw.get(b"drumrheo", b"{}"))
+    summary_path = root / "summary.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+    return Results(root, pl.read_parquet(root / "fields.parquet"),
+                   pl.read_parquet(root / "profiles.parquet"),
+                   json.loads((root / "fits.json").read_text()), meta, summary)
+
+
+def _grid(f: pl.DataFrame, column: str) -> tuple[np.ndarray, list[float]]:
+    """A 2-D array [iz, ix] of one speed's column and the imshow extent in d."""
+    ix, iz = f["ix"].to_numpy(), f["iz"].to_numpy()
+    cell = float(f["x_d"][0] / f["ix"][0]) if f["ix"][0] != 0 else None
+    if cell is None:
+        nz = f.filter(pl.col("ix") != 0)
+        cell = float(nz["x_d"][0] / nz["ix"][0]) if nz.height else 1.0
+    a = np.full((iz.max() - iz.min() + 1, ix.max() - ix.min() + 1), np.nan)
+    a[iz - iz.min(), ix - ix.min()] = f[column].to_numpy()
+    ext = [(ix.min() - 0.5) * cell, (ix.max() + 0.5) * cell,
+           (iz.min() - 0.5) * cell, (iz.max() + 0.5) * cell]
+    return a, ext
+
+
+def _map(ax: Any, fig: Figure, f: pl.DataFrame, column: str, label: str, **kw: Any) -> Any:
+    a, ext = _grid(f, column)
+    im = ax.imshow(a, origin="lower", extent=ext, aspect="equal", **kw)
+    fig.colorbar(im, ax=ax, label=label, shrink=0.8)
+    ax.set_xlabel("x / d (down the slope)")
+    ax.set_ylabel("z / d (out of the bed)")
+    return im
+
+
+def _valid(f: pl.DataFrame, *cols: str) -> pl.DataFrame:
+    out = f
+    for c in cols:
+        out = out.filter(pl.col(c).is_not_nan() & pl.col(c).is_not_null())
+    return out.filter(pl.col("I") > 0) if "I" in cols else out
+
+
+def _speed_label(rpm: float) -> str:
+    return f"{rpm:g} rpm"
+
+
+def figure_1(r: Results) -> Figure:
+    """u_x map; u_x(z) at x = 0, linear and log, with the fits; ν(z) at x = 0."""
+    fig, axes = plt.subplots(2, 2, figsize=(11, 9))
+    top = r.speeds[-1]
+    _map(axes[0, 0], fig, r.fields.filter(pl.col("rpm") == top), "ux",
+         "u_x (drum frame), m/s", cmap="RdBu_r")
+    axes[0, 0].set_title(f"u_x map, {_speed_label(top)}")
+    for rpm in r.speeds:
+        p = r.profiles.filter(pl.col("rpm") == rpm)
+        c = r.colour(rpm)
+        fit = r.fits.get(f"{rpm:g}", {})
+        z, u = p["z_d"].to_numpy(), p["ux"].to_numpy()
+        axes[0, 1].plot(u, z, "o", ms=3, color=c, label=_speed_label(rpm))
+        axes[1, 0].semilogx(np.where(u > 0, u, np.nan), z, "o", ms=3, color=c)
+        axes[1, 1].plot(p["nu"].to_numpy(), z, "-o", ms=3, color=c, label=_speed_label(rpm))
+        lin = fit.get("linear_fit")
+        if lin:
+            zz = np.linspace(lin["z_min_d"], lin["z_max_d"], 20)
+            uu = lin["intercept"] + lin["slope_per_d"] * zz
+            axes[0, 1].plot(uu, zz, "-", color=c)
+            axes[1, 0].semilogx(np.where(uu > 0, uu, np.nan), zz, "-", color=c)
+        xi, z0 = fit.get("creep_length_d"), fit.get("interface_z_d")
+        amp = None
+        if xi and z0 is not None:
+            below = p.filter(pl.col("z_d") < z0).drop_nans("ux")
+            if below.height:
+                zb, ub = below["z_d"].to_numpy(), below["ux"].to_numpy()
+                pos = ub > 0
+                if pos.any():
+                    amp = float(np.exp(np.mean(np.log(ub[pos]) - zb[pos] / xi)))
+            if amp:
+                zz = np.linspace(float(np.nanmin(z)), z0, 30)
+                axes[1, 0].semilogx(amp * np.exp(zz / xi), zz, "--", color=c,
+                                    label=f"ξ = {xi:.2f} d")
+    axes[0, 1].set_xlabel("u_x at x = 0 (drum frame), m/s")
+    axes[0, 1].set_ylabel("z / d")
+    axes[0, 1].axvline(0, color="0.7", lw=0.8)
+    axes[0, 1].legend(fontsize=8)
+    axes[0, 1].set_title("linear fit in the flowing layer")
+    axes[1, 0].set_xlabel("u_x at x = 0 (drum frame), m/s (log)")
+    axes[1, 0].set_ylabel("z / d")
+    axes[1, 0].set_title("exponential creep below the flowing layer")
+    axes[1, 0].legend(fontsize=8)
+    axes[1, 1].set_xlabel("ν at x = 0 (exact disk–cell overlap)")
+    axes[1, 1].set_ylabel("z / d")
+    axes[1, 1].legend(fontsize=8)
+    fig.suptitle("Figure 1 — velocity and volume fraction (analysis frame, lengths in d)")
+    fig.tight_layout()
+    return fig
+
+
+def _friction_panels(r: Results, column: str, ylabel: str, with_fit: bool, number: int,
+                     title: str) -> Figure:
+    fig, axes = plt.subplots(2, 2, figsize=(11, 8.5), sharey=True)
+    for row, (data, where) in enumerate(((r.fields, "whole drum"), (r.profiles, "x = 0"))):
+        for col, log in enumerate((False, True)):
+            ax = axes[row, col]
+            for rpm in r.speeds:
+                d = _valid(data.filter(pl.col("rpm") == rpm), column, "I")
+                ax.plot(d["I"].to_numpy(), d[column].to_numpy(), "o", ms=2.5, alpha=0.6,
+                        color=r.colour(rpm), label=_speed_label(rpm))
+                fit = r.fits.get(f"{rpm:g}", {}).get("mu_fit" if row == 0 else "mu_fit_x0")
+                if with_fit and fit and all(fit[k]["value"] for k in ("mu_s", "mu_2", "I0")):
+                    i_all = d["I"].to_numpy()
+                    if i_all.size:
+                        ii = np.logspace(math.log10(i_all.min()), math.log10(i_all.max()), 100)
+                        ax.plot(ii, jop_mu(ii, fit["mu_s"]["value"], fit["mu_2"]["value"],
+                                           fit["I0"]["value"]), "-", color=r.colour(rpm))
+            if log:
+                ax.set_xscale("log")
+            ax.set_xlabel(r.i_label() if row == 1 else "I" + (" (log)" if log else ""))
+            ax.set_ylabel(ylabel)
+            ax.set_title(f"{where}, {'log' if log else 'linear'} I")
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle(f"Figure {number} — {title} ({CONVENTION_LABEL[r.convention]})")
+    fig.tight_layout()
+    return fig
+
+
+def figure_2(r: Results) -> Figure:
+    """Tensorial friction μ_xz = τ_xz |γ̇ᵈ| / (γ̇ᵈ_xz P) vs I."""
+    return _friction_panels(r, "mu_xz", "μ_xz = τ_xz |γ̇ᵈ| / (γ̇ᵈ_xz P)", False, 2,
+                            "tensorial friction")
+
+
+def figure_3(r: Results) -> Figure:
+    """Invariant friction |τ|/P vs I with the μ(I) fit of Jop et al."""
+    return _friction_panels(r, "mu", "μ = |τ| / P", True, 3,
+                            "invariant friction and μ(I) = μ_s + (μ_2 − μ_s)/(I₀/I + 1)")
+
+
+def figure_4(r: Results) -> Figure:
+    """ν vs I with the linear fit; δθ vs I over the whole drum."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    for rpm in r.speeds:
+        d = _valid(r.fields.filter(pl.col("rpm") == rpm), "I", "nu")
+        c = r.colour(rpm)
+        axes[0].semilogx(d["I"].to_numpy(), d["nu"].to_numpy(), "o", ms=2.5, alpha=0.6,
+                         color=c, label=_speed_label(rpm))
+        nf = r.fits.get(f"{rpm:g}", {}).get("nu_fit")
+        if nf and nf["nu_max"]["value"] is not None and d.height:
+            ii = np.logspace(math.log10(d["I"].min()), math.log10(d["I"].max()), 50)  # type: ignore[arg-type]
+            axes[0].semilogx(ii, nf["nu_max"]["value"] - nf["a"]["value"] * ii, "-", color=c)
+        t = _valid(r.fields.filter(pl.col("rpm") == rpm), "I", "dtheta")
+        axes[1].semilogx(t["I"].to_numpy(), t["dtheta"].to_numpy(), "o", ms=2.5, alpha=0.6,
+                         color=c, label=_speed_label(rpm))
+    axes[0].set_xlabel(r.i_label())
+    axes[0].set_ylabel("ν")
+    axes[0].set_title("ν(I), line: ν_max − a I")
+    axes[0].legend(fontsize=8)
+    axes[1].axhline(0, color="0.5", lw=0.8)
+    axes[1].set_xlabel("I")
+    axes[1].set_ylabel("δθ = θ_τ − θ_γ̇ᵈ, degrees (tension positive)")
+    axes[1].set_ylim(-90, 90)
+    axes[1].set_title("misalignment (μ(I) predicts 0)")
+    fig.suptitle("Figure 4 — volume fraction and misalignment vs I")
+    fig.tight_layout()
+    return fig
+
+
+def figure_5(r: Results, rpm: float | None = None) -> Figure:
+    """Map of |τ|/P − μ(I, x = 0) at one speed; δθ vs I coloured by x."""
+    rpm = r.speeds[len(r.speeds) // 2] if rpm is None else rpm
+    f = r.fields.filter(pl.col("rpm") == rpm)
+    fit = r.fits.get(f"{rpm:g}", {}).get("mu_fit_x0", {})
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
+    if fit and all(fit.get(k, {}).get("value") for k in ("mu_s", "mu_2", "I0")):
+        law = jop_mu(np.maximum(f["I"].to_numpy(), 1e-300), fit["mu_s"]["value"],
+                     fit["mu_2"]["value"], fit["I0"]["value"])
+        f = f.with_columns(pl.Series("excess", f["mu"].to_numpy() - law))
+    else:
+        f = f.with_columns(pl.lit(float("nan")).alias("excess"))
+    _map(axes[0], fig, f, "excess", "|τ|/P − μ(I) fitted at x = 0", cmap="RdBu_r",
+         vmin=-0.3, vmax=0.3)
+    axes[0].set_title(f"departure from the x = 0 law, {_speed_label(rpm)}")
+    t = _valid(f, "I", "dtheta")
+    sc = axes[1].scatter(t["I"].to_numpy(), t["dtheta"].to_numpy(), c=t["x_d"].to_numpy(),
+                         s=6, cmap="coolwarm")
+    axes[1].set_xscale("log")
+    fig.colorbar(sc, ax=axes[1], label="x / d")
+    axes[1].set_xlabel(r.i_label())
+    axes[1].set_ylabel("δθ, degrees")
+    axes[1].set_ylim(-90, 90)
+    fig.suptitle("Figure 5 — where μ(I) holds")
+    fig.tight_layout()
+    return fig
+
+
+def figure_6(r: Results, rpm: float | None = None) -> Figure:
+    """δθ map; log₁₀ δ map with the δ = 1 contour (δ = |γ̇ᵈ| T/2)."""
+    rpm = r.speeds[len(r.speeds) // 2] if rpm is None else rpm
+    f = r.fields.filter(pl.col("rpm") == rpm)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
+    _map(axes[0], fig, f, "dtheta", "δθ, degrees", cmap="RdBu_r", vmin=-45, vmax=45)
+    axes[0].set_title(f"misalignment δθ, {_speed_label(rpm)}")
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = f.with_columns(pl.Series("log_delta", np.log10(f["deformation"].to_numpy())))
+    f = f.with_columns(pl.col("log_delta").fill_nan(None).fill_null(float("nan")))
+    _map(axes[1], fig, f, "log_delta", "log₁₀ δ, δ = |γ̇ᵈ| T/2", cmap="magma")
+    a, ext = _grid(f, "log_delta")
+    if np.isfinite(a).any() and np.nanmin(a) < 0 < np.nanmax(a):
+        xs = np.linspace(ext[0], ext[1], a.shape[1])
+        zs = np.linspace(ext[2], ext[3], a.shape[0])
+        axes[1].contour(xs, zs, np.nan_to_num(a, nan=-9), levels=[0.0], colors="cyan")
+    axes[1].set_title(f"accumulated deformation ({CONVENTION_LABEL[r.convention]}), cyan: δ = 1")
+    fig.suptitle("Figure 6 — maps of misalignment and deformation")
+    fig.tight_layout()
+    return fig
+
+
+FIGURES = (
+    ("fig1_velocity_profiles", figure_1),
+    ("fig2_tensorial_friction", figure_2),
+    ("fig3_invariant_friction", figure_3),
+    ("fig4_nu_and_dtheta", figure_4),
+    ("fig5_mu_departure", figure_5),
+    ("fig6_dtheta_deformation_maps", figure_6),
+)
+
+
+def render_figures(results_dir: str | Path) -> Path:
+    """Write figures/*.png (150 dpi), the tables behind them, and report.html; return its path."""
+    from drumrheo.report import write_report
+
+    r = load_results(results_dir)
+    out = r.root / "figures"
+    out.mkdir(exist_ok=True)
+    paths = []
+    for name, fn in FIGURES:
+        fig = fn(r)
+        path = out / f"{name}.png"
+        fig.savefig(path, dpi=DPI)
+        plt.close(fig)
+        paths.append(path)
+    r.profiles.write_csv(out / "profiles_x0.csv")
+    r.fields.write_csv(out / "fields.csv")
+    return write_report(r, paths)

@@ -1,0 +1,95 @@
+"""report.html: figures (embedded, so it reads offline), the fit table, the dataset, the config."""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from drumrheo.figures import Results
+
+
+def _fmt(v: Any, digits: int = 4) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, float):
+        return f"{v:.{digits}g}"
+    return html.escape(str(v))
+
+
+def _param(p: dict[str, Any] | None) -> str:
+    if not p:
+        return "–"
+    lo, hi = p.get("ci", [None, None])
+    ci = f" [{_fmt(lo, 3)}, {_fmt(hi, 3)}]" if lo is not None else ""
+    return f"{_fmt(p.get('value'))}{ci}"
+
+
+def fit_table(fits: dict[str, Any]) -> str:
+    head = ("<tr><th>rpm</th><th>runs</th><th>surface angle (°)</th><th>flowing layer (d)</th>"
+            "<th>ξ (d) [95% CI]</th><th>ξ across runs (d)</th><th>μ_s</th><th>μ_2</th>"
+            "<th>I₀</th><th>ν_max</th><th>a</th></tr>")
+    rows = []
+    for key, f in fits.items():
+        runs = f.get("creep_length_d_runs", {})
+        xi_ci = {"value": f.get("creep_length_d"), "ci": f.get("creep_length_d_ci")}
+        h_ci = {"value": f.get("flowing_layer_thickness_d"),
+                "ci": f.get("flowing_layer_thickness_d_ci")}
+        rows.append(
+            "<tr>" + "".join(f"<td>{c}</td>" for c in (
+                html.escape(key), f.get("runs"), _fmt(f.get("surface_angle_deg")),
+                _param(h_ci), _param(xi_ci),
+                f"{_fmt(runs.get('mean'))} ± {_fmt(runs.get('std'))} (n={runs.get('n')})",
+                _param(f["mu_fit"]["mu_s"]), _param(f["mu_fit"]["mu_2"]),
+                _param(f["mu_fit"]["I0"]), _param(f["nu_fit"]["nu_max"]),
+                _param(f["nu_fit"]["a"]),
+            )) + "</tr>"
+        )
+    return f"<table>{head}{''.join(rows)}</table>"
+
+
+def write_report(r: Results, figures: list[Path]) -> Path:
+    from drumrheo.dataset import format_info
+
+    summary = r.summary
+    info = summary.get("dataset")
+    dataset_text = format_info(info) if info else "(no summary.json)"
+    meta = dict(r.meta)
+    meta.pop("speeds", None)
+    imgs = []
+    for p in figures:
+        data = base64.b64encode(p.read_bytes()).decode()
+        imgs.append(f'<figure><img alt="{html.escape(p.stem)}" src="data:image/png;base64,'
+                    f'{data}"><figcaption>{html.escape(p.name)}</figcaption></figure>')
+    body = f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>drumrheo report</title>
+<style>
+body {{ font-family: sans-serif; max-width: 1200px; margin: auto; padding: 1em; }}
+table {{ border-collapse: collapse; font-size: 0.9em; }}
+td, th {{ border: 1px solid #bbb; padding: 0.25em 0.5em; text-align: right; }}
+img {{ max-width: 100%; }} pre {{ background: #f4f4f4; padding: 0.5em; overflow-x: auto; }}
+</style></head><body>
+<h1>drumrheo — grain-scale rheology report</h1>
+<p>Analysis frame of PHYSICS.md §4: x along the mean free surface pointing downhill, z out of
+the bed, lengths in mean diameters d, velocities in the drum frame; cells of
+{_fmt(meta.get('cell_d'))} d; ν from {html.escape(str(meta.get('nu_binning', 'exact')))} binning;
+strain-rate convention <b>{html.escape(str(meta.get('strain_rate_convention')))}</b>.
+Intervals are 95 % bootstrap intervals over runs.</p>
+<h2>Fits</h2>
+{fit_table(r.fits)}
+<h2>Figures</h2>
+{''.join(imgs)}
+<h2>Dataset</h2>
+<pre>{html.escape(dataset_text)}</pre>
+<h2>Analysis metadata</h2>
+<pre>{html.escape(json.dumps(meta, indent=1))}</pre>
+<h2>Configuration</h2>
+<pre>{html.escape(summary.get('config_toml') or '(no config.toml)')}</pre>
+</body></html>
+"""
+    path = r.root / "report.html"
+    path.write_text(body, encoding="utf-8")
+    return path
