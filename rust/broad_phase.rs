@@ -111,7 +111,8 @@ impl CellGrid {
             for gy in cy.saturating_sub(1)..=(cy + 1).min(self.ny - 1) {
                 for gx in cx.saturating_sub(1)..=(cx + 1).min(self.nx - 1) {
                     let c = gy * self.nx + gx;
-                    for &j in &self.slots[self.cell_start[c] as usize..self.cell_start[c + 1] as usize]
+                    for &j in
+                        &self.slots[self.cell_start[c] as usize..self.cell_start[c + 1] as usize]
                     {
                         let j = j as usize;
                         if j <= i {
@@ -128,10 +129,10 @@ impl CellGrid {
             acc[start..].sort_unstable();
         };
         out.clear();
-        if parallel && n > 2048 {
+        if parallel && n > 512 {
             let chunks: Vec<Vec<(u32, u32)>> = (0..n)
                 .into_par_iter()
-                .chunks(1024)
+                .chunks(256)
                 .map(|chunk| {
                     let mut acc = Vec::with_capacity(chunk.len() * 3);
                     for i in chunk {
@@ -163,7 +164,9 @@ mod tests {
         let mut r = Vec::new();
         let mut s: u64 = 12345;
         let mut rnd = || {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (s >> 11) as f64 / (1u64 << 53) as f64
         };
         for k in 0..3000 {

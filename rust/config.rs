@@ -104,17 +104,32 @@ pub struct DrumConfig {
 
 impl Default for DrumSection {
     fn default() -> Self {
-        Self { radius: 0.225, rpm: vec![2.0, 6.0, 12.0] }
+        Self {
+            radius: 0.225,
+            rpm: vec![2.0, 6.0, 12.0],
+        }
     }
 }
 impl Default for GrainsSection {
     fn default() -> Self {
-        Self { n: None, fill: None, d_min: 3.0e-3, d_max: 3.6e-3, density: 2700.0 }
+        Self {
+            n: None,
+            fill: None,
+            d_min: 3.0e-3,
+            d_max: 3.6e-3,
+            density: 2700.0,
+        }
     }
 }
 impl Default for ContactSection {
     fn default() -> Self {
-        Self { e_n: 0.46, e_n_wall: 0.46, e_t: 0.0, mu: 0.4, mu_wall: 0.95 }
+        Self {
+            e_n: 0.46,
+            e_n_wall: 0.46,
+            e_t: 0.0,
+            mu: 0.4,
+            mu_wall: 0.95,
+        }
     }
 }
 impl Default for SolverSection {
@@ -157,10 +172,18 @@ pub const PRESETS: &[(&str, &str)] = &[
 
 impl DrumConfig {
     pub fn preset(name: &str) -> Result<Self, ConfigError> {
-        let text = PRESETS.iter().find(|(n, _)| *n == name).map(|(_, t)| *t).ok_or_else(|| {
-            let names: Vec<&str> = PRESETS.iter().map(|(n, _)| *n).collect();
-            bad("preset", format!("{name:?}"), &format!("one of {}", names.join(", ")))
-        })?;
+        let text = PRESETS
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, t)| *t)
+            .ok_or_else(|| {
+                let names: Vec<&str> = PRESETS.iter().map(|(n, _)| *n).collect();
+                bad(
+                    "preset",
+                    format!("{name:?}"),
+                    &format!("one of {}", names.join(", ")),
+                )
+            })?;
         let mut config = Self::from_toml(text)?;
         config.preset = Some(name.to_string());
         Ok(config)
@@ -244,19 +267,35 @@ impl DrumConfig {
 
     pub fn validate(&self) -> Result<(), ConfigError> {
         let finite = |field: &str, v: f64| {
-            if v.is_finite() { Ok(()) } else { Err(bad(field, v, "a finite number")) }
+            if v.is_finite() {
+                Ok(())
+            } else {
+                Err(bad(field, v, "a finite number"))
+            }
         };
         let positive = |field: &str, v: f64| {
             finite(field, v)?;
-            if v > 0.0 { Ok(()) } else { Err(bad(field, v, "> 0")) }
+            if v > 0.0 {
+                Ok(())
+            } else {
+                Err(bad(field, v, "> 0"))
+            }
         };
         let unit = |field: &str, v: f64| {
             finite(field, v)?;
-            if (0.0..=1.0).contains(&v) { Ok(()) } else { Err(bad(field, v, "in [0, 1]")) }
+            if (0.0..=1.0).contains(&v) {
+                Ok(())
+            } else {
+                Err(bad(field, v, "in [0, 1]"))
+            }
         };
         let non_negative = |field: &str, v: f64| {
             finite(field, v)?;
-            if v >= 0.0 { Ok(()) } else { Err(bad(field, v, ">= 0")) }
+            if v >= 0.0 {
+                Ok(())
+            } else {
+                Err(bad(field, v, ">= 0"))
+            }
         };
         let g = &self.grains;
         positive("drum.radius", self.drum.radius)?;
@@ -266,13 +305,21 @@ impl DrumConfig {
         for &rpm in &self.drum.rpm {
             finite("drum.rpm", rpm)?;
             if rpm == 0.0 {
-                return Err(bad("drum.rpm", rpm, "non-zero (the protocol records one turn)"));
+                return Err(bad(
+                    "drum.rpm",
+                    rpm,
+                    "non-zero (the protocol records one turn)",
+                ));
             }
         }
         positive("grains.d_min", g.d_min)?;
         positive("grains.d_max", g.d_max)?;
         if g.d_min > g.d_max {
-            return Err(bad("grains.d_min", g.d_min, &format!("<= grains.d_max = {}", g.d_max)));
+            return Err(bad(
+                "grains.d_min",
+                g.d_min,
+                &format!("<= grains.d_max = {}", g.d_max),
+            ));
         }
         if g.d_max >= self.drum.radius {
             return Err(bad(
@@ -289,7 +336,9 @@ impl DrumConfig {
                 ));
             }
             (None, None) => {
-                return Err(ConfigError("grains.n: missing (or give grains.fill)".into()));
+                return Err(ConfigError(
+                    "grains.n: missing (or give grains.fill)".into(),
+                ));
             }
             (Some(n), None) => {
                 if n < 1 {
@@ -306,8 +355,14 @@ impl DrumConfig {
         // Random loose placement cannot reach beyond ~0.8 of the drum's area.
         let fill = self.fill_fraction();
         if fill >= 0.8 {
-            let field = if g.n.is_some() { "grains.n" } else { "grains.fill" };
-            let value = g.n.map(|n| n.to_string()).unwrap_or_else(|| format!("{:?}", g.fill));
+            let field = if g.n.is_some() {
+                "grains.n"
+            } else {
+                "grains.fill"
+            };
+            let value =
+                g.n.map(|n| n.to_string())
+                    .unwrap_or_else(|| format!("{:?}", g.fill));
             return Err(bad(
                 field,
                 value,
@@ -378,7 +433,11 @@ impl DrumConfig {
         }
         positive("protocol.checkpoint_s", p.checkpoint_s)?;
         if p.frames_per_row_group < 1 {
-            return Err(bad("protocol.frames_per_row_group", p.frames_per_row_group, ">= 1"));
+            return Err(bad(
+                "protocol.frames_per_row_group",
+                p.frames_per_row_group,
+                ">= 1",
+            ));
         }
         if p.frames_per_part < 1 {
             return Err(bad("protocol.frames_per_part", p.frames_per_part, ">= 1"));
@@ -394,17 +453,26 @@ fn one_line(text: &str) -> String {
     text.split_whitespace().collect::<Vec<_>>().join(" ")
 }
 
+/// SplitMix64's finaliser: spreads every input bit over the output (seeds that differ in one
+/// bit must give unrelated streams; the MCG generator ignores its state's lowest bit).
+pub fn mix64(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// A generator state from a seed (128 bits, all seed bits mixed in).
+pub fn rng_from_seed(seed: u64) -> rand_pcg::Pcg64Mcg {
+    let hi = mix64(seed) as u128;
+    let lo = mix64(seed ^ 0x5851_F42D_4C95_7F2D) as u128;
+    rand_pcg::Pcg64Mcg::new(hi << 64 | lo)
+}
+
 /// The seed of run `run` at `rpm`, from the campaign's base seed: independent of which worker
 /// or in which order runs are computed (SplitMix64 finaliser over the three inputs).
 pub fn run_seed(base: u64, rpm: f64, run: u32) -> u64 {
-    let mut z = base ^ rpm.to_bits().rotate_left(17) ^ ((run as u64) << 32 | run as u64);
-    for _ in 0..2 {
-        z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
-    }
-    z
+    mix64(mix64(mix64(base) ^ rpm.to_bits()) ^ run as u64)
 }
 
 #[cfg(test)]
@@ -430,12 +498,18 @@ mod tests {
         let mut c = DrumConfig::preset("quick").unwrap();
         c.grains.d_min = -1e-3;
         let err = c.validate().unwrap_err().0;
-        assert!(err.starts_with("grains.d_min = -0.001") && err.contains("> 0"), "{err}");
+        assert!(
+            err.starts_with("grains.d_min = -0.001") && err.contains("> 0"),
+            "{err}"
+        );
         let mut c = DrumConfig::preset("quick").unwrap();
         c.grains.n = None;
         c.grains.fill = Some(1.2);
         let err = c.validate().unwrap_err().0;
-        assert!(err.contains("grains.fill") && err.contains("0 < fill < 1"), "{err}");
+        assert!(
+            err.contains("grains.fill") && err.contains("0 < fill < 1"),
+            "{err}"
+        );
         let mut c = DrumConfig::preset("quick").unwrap();
         c.contact.mu = f64::NAN;
         assert!(c.validate().unwrap_err().0.contains("contact.mu = NaN"));

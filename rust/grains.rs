@@ -60,7 +60,8 @@ impl GrainSet {
         (0..self.len())
             .map(|i| {
                 let v2 = self.vx[i] * self.vx[i] + self.vy[i] * self.vy[i];
-                0.5 * v2 / self.inv_mass[i] + 0.5 * self.omega[i] * self.omega[i] / self.inv_inertia[i]
+                0.5 * v2 / self.inv_mass[i]
+                    + 0.5 * self.omega[i] * self.omega[i] / self.inv_inertia[i]
             })
             .sum()
     }

@@ -9,6 +9,9 @@ pub mod broad_phase;
 pub mod config;
 pub mod grains;
 pub mod packing;
+#[cfg(feature = "python")]
+mod python;
+pub mod recorder;
 pub mod snapshot;
 pub mod solver;
 pub mod walls;

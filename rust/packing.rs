@@ -8,7 +8,7 @@
 use rand_core::Rng;
 use rand_pcg::Pcg64Mcg;
 
-use crate::config::{ConfigError, DrumConfig};
+use crate::config::{rng_from_seed, ConfigError, DrumConfig};
 use crate::grains::GrainSet;
 use crate::world::{EngineError, EngineParams, World};
 
@@ -63,8 +63,16 @@ pub fn pack(config: &DrumConfig, rng: &mut Pcg64Mcg) -> Result<GrainSet, ConfigE
         let d = d_min + (d_max - d_min) * uniform(rng);
         let r = 0.5 * d;
         let clearance = 0.99 * (0.5 * s - r);
-        let (a, rho) = (uniform(rng) * std::f64::consts::TAU, clearance * uniform(rng).sqrt());
-        grains.push(site[0] + rho * a.cos(), site[1] + rho * a.sin(), r, config.grains.density);
+        let (a, rho) = (
+            uniform(rng) * std::f64::consts::TAU,
+            clearance * uniform(rng).sqrt(),
+        );
+        grains.push(
+            site[0] + rho * a.cos(),
+            site[1] + rho * a.sin(),
+            r,
+            config.grains.density,
+        );
     }
     Ok(grains)
 }
@@ -72,10 +80,10 @@ pub fn pack(config: &DrumConfig, rng: &mut Pcg64Mcg) -> Result<GrainSet, ConfigE
 /// The world of one run: packed from `seed`, drum at rest, ready to settle.
 pub fn build_world(config: &DrumConfig, seed: u64) -> Result<World, ConfigError> {
     config.validate()?;
-    let mut rng = Pcg64Mcg::new(0xa02b_dbf7_bb3c_0a7a_c28f_a16a_64ab_f96d ^ seed as u128);
+    let mut rng = rng_from_seed(seed);
     let grains = pack(config, &mut rng)?;
-    let mut world =
-        World::new(EngineParams::from_config(config), grains, seed).with_drum(config.drum.radius, 0.0);
+    let mut world = World::new(EngineParams::from_config(config), grains, seed)
+        .with_drum(config.drum.radius, 0.0);
     world.rng = rng;
     Ok(world)
 }
@@ -100,12 +108,20 @@ pub fn settle(
     world.set_drum_omega(0.0);
     let p = &config.protocol;
     let n = world.grains.len().max(1) as f64;
-    let mean_mass = (0..world.grains.len()).map(|i| world.grains.mass(i)).sum::<f64>() / n;
+    let mean_mass = (0..world.grains.len())
+        .map(|i| world.grains.mass(i))
+        .sum::<f64>()
+        / n;
     let threshold = p.settle_ke * mean_mass * world.params.gravity * config.mean_diameter();
     let h = world.params.dt;
     let min_steps = (p.settle_min_s / h).ceil() as u64;
     let max_steps = (p.settle_max_s / h).ceil().max(1.0) as u64;
-    let mut report = SettleReport { steps: 0, time: 0.0, mean_kinetic_energy: 0.0, settled: false };
+    let mut report = SettleReport {
+        steps: 0,
+        time: 0.0,
+        mean_kinetic_energy: 0.0,
+        settled: false,
+    };
     for k in 1..=max_steps {
         let ke = world.step()?.kinetic_energy / n;
         report.steps = k;
@@ -137,13 +153,18 @@ mod tests {
         for i in 0..g.len() {
             let dist = (g.x[i].powi(2) + g.y[i].powi(2)).sqrt();
             assert!(dist + g.radius[i] < config.drum.radius);
-            assert!(g.radius[i] >= 0.5 * config.grains.d_min && g.radius[i] <= 0.5 * config.grains.d_max);
+            assert!(
+                g.radius[i] >= 0.5 * config.grains.d_min
+                    && g.radius[i] <= 0.5 * config.grains.d_max
+            );
             for j in i + 1..g.len() {
                 let d = ((g.x[i] - g.x[j]).powi(2) + (g.y[i] - g.y[j]).powi(2)).sqrt();
                 assert!(d > g.radius[i] + g.radius[j], "overlap {i} {j}");
             }
         }
         assert_ne!(a.grains.x, b.grains.x);
+        // Seeds one bit apart must differ too (the generator ignores its lowest state bit).
+        assert_ne!(build_world(&config, 3).unwrap().grains.x, b.grains.x);
         assert_eq!(a.grains, build_world(&config, 1).unwrap().grains);
     }
 

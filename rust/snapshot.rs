@@ -58,7 +58,17 @@ pub fn save(world: &World) -> Vec<u8> {
     for &id in &g.id {
         out.extend_from_slice(&id.to_le_bytes());
     }
-    for v in [&g.x, &g.y, &g.angle, &g.vx, &g.vy, &g.omega, &g.radius, &g.inv_mass, &g.inv_inertia] {
+    for v in [
+        &g.x,
+        &g.y,
+        &g.angle,
+        &g.vx,
+        &g.vy,
+        &g.omega,
+        &g.radius,
+        &g.inv_mass,
+        &g.inv_inertia,
+    ] {
         for &x in v.iter() {
             out.extend_from_slice(&x.to_le_bytes());
         }
@@ -87,29 +97,47 @@ impl Reader<'_> {
         Ok(s)
     }
     fn u64(&mut self) -> Result<u64, SnapshotError> {
-        Ok(u64::from_le_bytes(self.take(8)?.try_into().expect("8 bytes")))
+        Ok(u64::from_le_bytes(
+            self.take(8)?.try_into().expect("8 bytes"),
+        ))
     }
     fn f64s(&mut self, n: usize) -> Result<Vec<f64>, SnapshotError> {
-        let raw = self.take(n.checked_mul(8).ok_or_else(|| SnapshotError("size".into()))?)?;
-        Ok(raw.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8"))).collect())
+        let raw = self.take(
+            n.checked_mul(8)
+                .ok_or_else(|| SnapshotError("size".into()))?,
+        )?;
+        Ok(raw
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().expect("8")))
+            .collect())
     }
 }
 
 pub fn restore(bytes: &[u8]) -> Result<World, SnapshotError> {
     if bytes.len() < MAGIC.len() + 16 || &bytes[..MAGIC.len()] != MAGIC {
-        return Err(SnapshotError("not a drumrheo state file (bad magic)".into()));
+        return Err(SnapshotError(
+            "not a drumrheo state file (bad magic)".into(),
+        ));
     }
     let (body, tail) = bytes.split_at(bytes.len() - 8);
     if fnv1a(body) != u64::from_le_bytes(tail.try_into().expect("8 bytes")) {
-        return Err(SnapshotError("checksum mismatch: the file is damaged or truncated".into()));
+        return Err(SnapshotError(
+            "checksum mismatch: the file is damaged or truncated".into(),
+        ));
     }
-    let mut r = Reader { bytes: body, pos: MAGIC.len() };
+    let mut r = Reader {
+        bytes: body,
+        pos: MAGIC.len(),
+    };
     let len = r.u64()? as usize;
     let header: Header = serde_json::from_slice(r.take(len)?)
         .map_err(|e| SnapshotError(format!("bad header: {e}")))?;
     let n = header.n_grains as usize;
     let id: Vec<u32> = r
-        .take(n.checked_mul(4).ok_or_else(|| SnapshotError("size".into()))?)?
+        .take(
+            n.checked_mul(4)
+                .ok_or_else(|| SnapshotError("size".into()))?,
+        )?
         .chunks_exact(4)
         .map(|c| u32::from_le_bytes(c.try_into().expect("4")))
         .collect();

@@ -82,16 +82,8 @@ struct Sums {
     rdu: f64,
 }
 
-#[derive(Clone, Copy, PartialEq, Eq)]
-enum Pass {
-    Plain,
-    /// Store Ũ after each update, for the next sweep's ΔU.
-    Record,
-    /// Accumulate the criteria from ΔU against the stored Ũ, and store the new Ũ.
-    Check,
-}
-
 /// Ũ of every contact at the current body velocities.
+#[cfg(test)]
 fn local_velocities(contacts: &[SolverContact], bodies: &[BodyVel], out: &mut Vec<[f64; 2]>) {
     out.clear();
     out.extend(contacts.iter().map(|c| {
@@ -104,20 +96,29 @@ fn local_velocities(contacts: &[SolverContact], bodies: &[BodyVel], out: &mut Ve
     }));
 }
 
-#[inline(always)]
-fn sweep<const PASS: u8>(
+/// One sweep in contact order (the caller puts wall contacts first). Alternating forward and
+/// backward sweeps (symmetric Gauss–Seidel) was tried on the flowing quick drum: it did not
+/// reduce the sweeps per step (943 vs 932 at tol 1e-4), so the plain order stays.
+fn sweep<const CHECK: bool>(
     contacts: &mut [SolverContact],
     bodies: &mut [BodyVel],
     relaxation: f64,
-    u_prev: &mut [[f64; 2]],
 ) -> Sums {
     let mut s = Sums::default();
-    let pass = match PASS {
-        0 => Pass::Plain,
-        1 => Pass::Record,
-        _ => Pass::Check,
-    };
-    for (k, c) in contacts.iter_mut().enumerate() {
+    for c in contacts.iter_mut() {
+        update::<CHECK>(c, bodies, relaxation, &mut s);
+    }
+    s
+}
+
+#[inline(always)]
+fn update<const CHECK: bool>(
+    c: &mut SolverContact,
+    bodies: &mut [BodyVel],
+    relaxation: f64,
+    s: &mut Sums,
+) {
+    {
         let (i, j) = (c.i as usize, c.j as usize);
         let bi = bodies[i];
         let bj = bodies[j];
@@ -125,8 +126,8 @@ fn sweep<const PASS: u8>(
         let w_tt = 3.0 * c.w_nn;
         // U_f: the contact's Ũ without its own impulse.
         let uf_n = dvx * c.nx + dvy * c.ny + c.u_const_n - c.w_nn * c.r_n;
-        let uf_t = -dvx * c.ny + dvy * c.nx - c.ri * bi[2] - c.rj * bj[2] + c.u_const_t
-            - w_tt * c.r_t;
+        let uf_t =
+            -dvx * c.ny + dvy * c.nx - c.ri * bi[2] - c.rj * bj[2] + c.u_const_t - w_tt * c.r_t;
         let (mut rn, mut rt) = (0.0, 0.0);
         if uf_n < 0.0 {
             rn = -uf_n * c.inv_w_nn;
@@ -153,26 +154,19 @@ fn sweep<const PASS: u8>(
         bj[0] -= c.mj * px;
         bj[1] -= c.mj * py;
         bj[2] -= c.aj * d_t;
-        if pass != Pass::Plain {
-            if pass == Pass::Check {
-                // ΔU: what the other contacts did to this one's velocity over the last sweep,
-                // from just after its previous solve to just before this one. (The velocity
-                // right after a local solve always satisfies the local law, so comparing two
-                // post-solve values would measure nothing about the normal direction.)
-                let before = [uf_n + c.w_nn * (rn - d_n), uf_t + w_tt * (rt - d_t)];
-                let (du_n, du_t) = (before[0] - u_prev[k][0], before[1] - u_prev[k][1]);
-                let (wr_n, wr_t) = (c.w_nn * rn, w_tt * rt);
-                let du2 = du_n * du_n + du_t * du_t;
-                s.wr2 += wr_n * wr_n + wr_t * wr_t;
-                s.wrr += wr_n * rn + wr_t * rt;
-                s.du2 += du2;
-                s.du2r2 += du2 * (rn * rn + rt * rt);
-                s.rdu += rn * du_n + rt * du_t;
-            }
-            u_prev[k] = [uf_n + c.w_nn * rn, uf_t + w_tt * rt];
+        if CHECK {
+            // ΔU = W_αα ΔR_α: how much this solve moved the contact's local velocity, as in
+            // LMGC90's `Quad` check (the velocity just before the solve was U_f + W R_old).
+            let (du_n, du_t) = (c.w_nn * d_n, w_tt * d_t);
+            let (wr_n, wr_t) = (c.w_nn * rn, w_tt * rt);
+            let du2 = du_n * du_n + du_t * du_t;
+            s.wr2 += wr_n * wr_n + wr_t * wr_t;
+            s.wrr += wr_n * rn + wr_t * rt;
+            s.du2 += du2;
+            s.du2r2 += du2 * (rn * rn + rt * rt);
+            s.rdu += rn * du_n + rt * du_t;
         }
     }
-    s
 }
 
 fn criteria(s: &Sums, n: usize, tol: f64) -> Criteria {
@@ -180,7 +174,11 @@ fn criteria(s: &Sums, n: usize, tol: f64) -> Criteria {
     if s.wrr <= 0.0 {
         // No impulse anywhere: converged iff nothing moved in the last sweep.
         let v = if s.du2 == 0.0 { 0.0 } else { f64::INFINITY };
-        return Criteria { mean_dv_or: v, quad_dv: v, quad_dvr: v };
+        return Criteria {
+            mean_dv_or: v,
+            quad_dv: v,
+            quad_dvr: v,
+        };
     }
     let quad_wr = (s.wr2 / n).sqrt();
     let mean_wrr = s.wrr / n;
@@ -192,17 +190,18 @@ fn criteria(s: &Sums, n: usize, tol: f64) -> Criteria {
 }
 
 /// Runs NLGS sweeps until the `Quad` criterion holds at a check or `max_checks` checks pass.
-/// `u_prev` is scratch space (kept by the caller so the step loop does not allocate).
 pub fn solve(
     contacts: &mut [SolverContact],
     bodies: &mut [BodyVel],
     settings: &SolverSettings,
-    u_prev: &mut Vec<[f64; 2]>,
 ) -> SolveReport {
     if contacts.is_empty() {
-        return SolveReport { sweeps: 0, converged: true, criteria: Criteria::default() };
+        return SolveReport {
+            sweeps: 0,
+            converged: true,
+            criteria: Criteria::default(),
+        };
     }
-    local_velocities(contacts, bodies, u_prev);
     let every = settings.check_every.max(1);
     let mut sweeps = 0u32;
     let mut last = Criteria::default();
@@ -210,19 +209,25 @@ pub fn solve(
         for k in 1..=every {
             sweeps += 1;
             if k == every {
-                let sums = sweep::<2>(contacts, bodies, settings.relaxation, u_prev);
+                let sums = sweep::<true>(contacts, bodies, settings.relaxation);
                 last = criteria(&sums, contacts.len(), settings.tol);
-            } else if k + 1 == every {
-                sweep::<1>(contacts, bodies, settings.relaxation, u_prev);
             } else {
-                sweep::<0>(contacts, bodies, settings.relaxation, u_prev);
+                sweep::<false>(contacts, bodies, settings.relaxation);
             }
         }
         if last.converged() {
-            return SolveReport { sweeps, converged: true, criteria: last };
+            return SolveReport {
+                sweeps,
+                converged: true,
+                criteria: last,
+            };
         }
     }
-    SolveReport { sweeps, converged: false, criteria: last }
+    SolveReport {
+        sweeps,
+        converged: false,
+        criteria: last,
+    }
 }
 
 /// The plain reference path: the same law written straight from PHYSICS.md §2.5 with explicit
@@ -234,8 +239,8 @@ pub fn reference_sweep(contacts: &mut [SolverContact], bodies: &mut [BodyVel], r
         let t = [-c.ny, c.nx];
         let rel = [bodies[i][0] - bodies[j][0], bodies[i][1] - bodies[j][1]];
         let u_n = rel[0] * n[0] + rel[1] * n[1] + c.u_const_n;
-        let u_t = rel[0] * t[0] + rel[1] * t[1] - c.ri * bodies[i][2] - c.rj * bodies[j][2]
-            + c.u_const_t;
+        let u_t =
+            rel[0] * t[0] + rel[1] * t[1] - c.ri * bodies[i][2] - c.rj * bodies[j][2] + c.u_const_t;
         let w = [c.w_nn, 3.0 * c.w_nn];
         let uf = [u_n - w[0] * c.r_n, u_t - w[1] * c.r_t];
         let mut r = [0.0, 0.0];
@@ -272,8 +277,16 @@ mod tests {
         let n = 20;
         let m_inv = 1.0 / 0.02;
         let r = 1.5e-3;
-        let mut bodies: Vec<BodyVel> =
-            (0..n).map(|k| [0.01 * (k as f64 % 3.0 - 1.0), -0.1, 5.0 * (k % 2) as f64, 0.0]).collect();
+        let mut bodies: Vec<BodyVel> = (0..n)
+            .map(|k| {
+                [
+                    0.01 * (k as f64 % 3.0 - 1.0),
+                    -0.1,
+                    5.0 * (k % 2) as f64,
+                    0.0,
+                ]
+            })
+            .collect();
         bodies.push([0.0; 4]);
         let mut contacts = Vec::new();
         let a = r * 2.0 * m_inv / (r * r);
@@ -321,23 +334,32 @@ mod tests {
     fn optimised_sweep_matches_reference_to_round_off() {
         let (mut c1, mut b1) = pile();
         let (mut c2, mut b2) = (c1.clone(), b1.clone());
-        let mut scratch = vec![[0.0; 2]; c1.len()];
         for _ in 0..50 {
-            sweep::<0>(&mut c1, &mut b1, 1.0, &mut scratch);
+            sweep::<false>(&mut c1, &mut b1, 1.0);
             reference_sweep(&mut c2, &mut b2, 1.0);
         }
         for (a, b) in c1.iter().zip(&c2) {
-            assert!((a.r_n - b.r_n).abs() <= 1e-12 * b.r_n.abs().max(1e-9), "{a:?} {b:?}");
-            assert!((a.r_t - b.r_t).abs() <= 1e-12 * b.r_n.abs().max(1e-9), "{a:?} {b:?}");
+            assert!(
+                (a.r_n - b.r_n).abs() <= 1e-12 * b.r_n.abs().max(1e-9),
+                "{a:?} {b:?}"
+            );
+            assert!(
+                (a.r_t - b.r_t).abs() <= 1e-12 * b.r_n.abs().max(1e-9),
+                "{a:?} {b:?}"
+            );
         }
     }
 
     #[test]
     fn converged_solution_satisfies_signorini_and_coulomb() {
         let (mut c, mut b) = pile();
-        let settings = SolverSettings { tol: 1e-8, check_every: 5, max_checks: 2000, relaxation: 1.0 };
-        let mut scratch = Vec::new();
-        let report = solve(&mut c, &mut b, &settings, &mut scratch);
+        let settings = SolverSettings {
+            tol: 1e-8,
+            check_every: 5,
+            max_checks: 2000,
+            relaxation: 1.0,
+        };
+        let report = solve(&mut c, &mut b, &settings);
         assert!(report.converged, "{report:?}");
         let mut u = Vec::new();
         local_velocities(&c, &b, &mut u);

@@ -217,7 +217,6 @@ pub struct World {
     y_pred: Vec<f64>,
     v_begin: Vec<BodyVel>,
     new_cache: Vec<(u64, f64, f64)>,
-    u_scratch: Vec<[f64; 2]>,
     pool: Option<rayon::ThreadPool>,
 }
 
@@ -239,7 +238,7 @@ impl World {
             drum: None,
             segments: Vec::new(),
             step: 0,
-            rng: Pcg64Mcg::new(0xcafe_f00d_d15e_a5e5 ^ ((seed as u128) << 64 | seed as u128)),
+            rng: crate::config::rng_from_seed(seed),
             unconverged_steps: 0,
             cache: Vec::new(),
             stats: StepStats::default(),
@@ -253,7 +252,6 @@ impl World {
             y_pred: Vec::new(),
             v_begin: Vec::new(),
             new_cache: Vec::new(),
-            u_scratch: Vec::new(),
             pool,
         }
     }
@@ -321,7 +319,6 @@ impl World {
             &mut self.solver_contacts,
             &mut self.bodies,
             &self.params.solver_settings(),
-            &mut self.u_scratch,
         );
         let t3 = Instant::now();
         self.update_velocities();
@@ -342,7 +339,8 @@ impl World {
     fn keep_begin_velocities(&mut self) {
         let g = &self.grains;
         self.v_begin.clear();
-        self.v_begin.extend((0..g.len()).map(|i| [g.vx[i], g.vy[i], g.omega[i], 0.0]));
+        self.v_begin
+            .extend((0..g.len()).map(|i| [g.vx[i], g.vy[i], g.omega[i], 0.0]));
         self.v_begin.push([0.0; 4]);
     }
 
@@ -350,7 +348,8 @@ impl World {
         // Gravity is the only external force: v_free = v_k + h g.
         let dv = -self.params.dt * self.params.gravity;
         self.bodies.clear();
-        self.bodies.extend(self.v_begin.iter().map(|v| [v[0], v[1] + dv, v[2], 0.0]));
+        self.bodies
+            .extend(self.v_begin.iter().map(|v| [v[0], v[1] + dv, v[2], 0.0]));
         let wall = self.bodies.len() - 1;
         self.bodies[wall] = [0.0; 4];
     }
@@ -360,8 +359,10 @@ impl World {
         let g = &self.grains;
         self.x_pred.clear();
         self.y_pred.clear();
-        self.x_pred.extend((0..g.len()).map(|i| g.x[i] + a * g.vx[i]));
-        self.y_pred.extend((0..g.len()).map(|i| g.y[i] + a * g.vy[i]));
+        self.x_pred
+            .extend((0..g.len()).map(|i| g.x[i] + a * g.vx[i]));
+        self.y_pred
+            .extend((0..g.len()).map(|i| g.y[i] + a * g.vy[i]));
     }
 
     fn detect(&mut self) {
@@ -400,7 +401,8 @@ impl World {
         let g = &self.grains;
         for i in 0..n {
             let (xi, yi, ri) = (self.x_pred[i], self.y_pred[i], g.radius[i]);
-            let mut walls: [(Partner, f64, [f64; 2], f64); 8] = [(Partner::Drum, 0.0, [0.0; 2], 0.0); 8];
+            let mut walls: [(Partner, f64, [f64; 2], f64); 8] =
+                [(Partner::Drum, 0.0, [0.0; 2], 0.0); 8];
             let mut n_walls = 0;
             if let Some(drum) = &self.drum {
                 let dist = (xi * xi + yi * yi).sqrt();
@@ -463,7 +465,10 @@ impl World {
         }
         for &(i, j) in &self.pairs {
             let (iu, ju) = (i as usize, j as usize);
-            let (dx, dy) = (self.x_pred[iu] - self.x_pred[ju], self.y_pred[iu] - self.y_pred[ju]);
+            let (dx, dy) = (
+                self.x_pred[iu] - self.x_pred[ju],
+                self.y_pred[iu] - self.y_pred[ju],
+            );
             let dist = (dx * dx + dy * dy).sqrt();
             let (ri, rj) = (g.radius[iu], g.radius[ju]);
             let gap = dist - ri - rj;
@@ -548,15 +553,23 @@ impl World {
     fn store_impulses(&mut self) {
         self.new_cache.clear();
         for (k, c) in self.solver_contacts.iter().enumerate() {
-            self.new_cache.push((key(self.contacts.slot_i[k], self.contacts.partner[k]), c.r_n, c.r_t));
+            self.new_cache.push((
+                key(self.contacts.slot_i[k], self.contacts.partner[k]),
+                c.r_n,
+                c.r_t,
+            ));
         }
         // Walls come first in solver order, so the keys need one sort to be searchable.
         self.new_cache.sort_unstable_by_key(|e| e.0);
         std::mem::swap(&mut self.cache, &mut self.new_cache);
         self.contacts.r_n.clear();
         self.contacts.r_t.clear();
-        self.contacts.r_n.extend(self.solver_contacts.iter().map(|c| c.r_n));
-        self.contacts.r_t.extend(self.solver_contacts.iter().map(|c| c.r_t));
+        self.contacts
+            .r_n
+            .extend(self.solver_contacts.iter().map(|c| c.r_n));
+        self.contacts
+            .r_t
+            .extend(self.solver_contacts.iter().map(|c| c.r_t));
     }
 
     fn collect_stats(&mut self, sweeps: u32, converged: bool, criteria: Criteria) {
@@ -602,7 +615,12 @@ impl World {
 
     fn check_health(&self) -> Result<(), EngineError> {
         let g = &self.grains;
-        let fail = |message: String| Err(EngineError { step: self.step, message });
+        let fail = |message: String| {
+            Err(EngineError {
+                step: self.step,
+                message,
+            })
+        };
         let vmax2 = self.params.max_speed * self.params.max_speed;
         for i in 0..g.len() {
             let id = g.id[i];

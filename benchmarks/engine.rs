@@ -1,0 +1,193 @@
+//! Engine benchmark: the paper drum after settling, at 6 rpm, at LMGC90-comparable settings
+//! (dt = 1e-3 s, Quad tol 1e-4, check every 10, up to 1000 sweeps) and at the paper preset.
+//!
+//! `cargo bench --bench engine [-- quick|paper|lmgc] [--seconds S] [--spinup S]`
+//! Prints wall seconds per simulated second, sweeps per step, active contacts, ns per
+//! active-contact update, overlaps (mean / p99 / max, % of d), peak RSS, and ratios against
+//! the LMGC90 figures measured on this machine (PHYSICS.md §7). The settled and spun-up state
+//! is cached under benchmarks/out/ so repeated runs skip the set-up.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use drumrheo::packing::{build_world, settle};
+use drumrheo::{snapshot, DrumConfig, World};
+
+const LMGC90_SWEEPS_PER_STEP: f64 = 680.0;
+const LMGC90_WALL_S_PER_SIM_S: f64 = 1160.0;
+const LMGC90_NS_PER_CONTACT_SWEEP: f64 = 100.0;
+
+fn peak_rss_mib() -> f64 {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    status
+        .lines()
+        .find(|l| l.starts_with("VmHWM:"))
+        .and_then(|l| l.split_whitespace().nth(1))
+        .and_then(|kb| kb.parse::<f64>().ok())
+        .map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
+fn config_for(mode: &str) -> DrumConfig {
+    let small = mode.starts_with("quick");
+    let mut c = DrumConfig::preset(if small { "quick" } else { "paper" }).unwrap();
+    c.drum.rpm = vec![6.0];
+    if mode == "quickp" {
+        c.solver.tol = 1.666e-4;
+        c.solver.check_every = 10;
+        c.solver.max_checks = 1000;
+    } else if mode != "paper" {
+        c.solver.dt = 1e-3;
+        c.solver.tol = 1e-4;
+        c.solver.check_every = 10;
+        c.solver.max_checks = 100;
+    }
+    c.protocol.n_frames = 10;
+    c.validated().unwrap()
+}
+
+fn prepared(mode: &str, config: &DrumConfig, spinup: f64) -> World {
+    let dir = PathBuf::from("benchmarks/out");
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join(format!("engine-{mode}-spinup{spinup}.state"));
+    if let Ok(bytes) = std::fs::read(&path) {
+        if let Ok(w) = snapshot::restore(&bytes) {
+            eprintln!("restored {}", path.display());
+            return w;
+        }
+    }
+    let t0 = Instant::now();
+    let mut w = build_world(config, 1).unwrap();
+    let s = settle(&mut w, config, |_| true).unwrap();
+    eprintln!(
+        "settled {} grains in {:.2} s simulated ({:.0} s wall), settled = {}",
+        w.grains.len(),
+        s.time,
+        t0.elapsed().as_secs_f64(),
+        s.settled
+    );
+    w.set_drum_omega(DrumConfig::omega(6.0));
+    let steps = (spinup / config.solver.dt).round() as u64;
+    let t1 = Instant::now();
+    for k in 0..steps {
+        w.step().unwrap();
+        if k % 200 == 0 {
+            eprintln!(
+                "  spin-up t = {:.2} s: sweeps {} active {} angle {:.1}°",
+                k as f64 * config.solver.dt,
+                w.stats().sweeps,
+                w.stats().active_contacts,
+                w.surface_angle_deg()
+            );
+        }
+    }
+    eprintln!(
+        "spun up {spinup} s in {:.0} s wall",
+        t1.elapsed().as_secs_f64()
+    );
+    std::fs::write(&path, snapshot::save(&w)).unwrap();
+    w
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| a != "--bench")
+        .collect();
+    let value = |flag: &str, default: f64| {
+        args.iter()
+            .position(|a| a == flag)
+            .and_then(|k| args.get(k + 1))
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(default)
+    };
+    let modes: Vec<&str> = {
+        let named: Vec<&str> = args
+            .iter()
+            .map(String::as_str)
+            .filter(|a| ["quick", "quickp", "lmgc", "paper"].contains(a))
+            .collect();
+        if named.is_empty() {
+            vec!["lmgc", "paper"]
+        } else {
+            named
+        }
+    };
+    let seconds = value("--seconds", 0.5);
+    let spinup = value("--spinup", 1.0);
+    for mode in modes {
+        let config = config_for(mode);
+        let mut w = prepared(mode, &config, spinup);
+        let steps = (seconds / config.solver.dt).round() as u64;
+        let (mut sweeps, mut active, mut updates, mut unconverged) = (0u64, 0u64, 0f64, 0u64);
+        let mut overlaps: Vec<f64> = Vec::new();
+        let solve_before = w.stage_times().solve;
+        let t0 = Instant::now();
+        for k in 0..steps {
+            let s = *w.step().unwrap();
+            sweeps += s.sweeps as u64;
+            active += s.active_contacts as u64;
+            updates += s.sweeps as f64 * s.active_contacts as f64;
+            unconverged += u64::from(!s.converged);
+            // Every 10th step is plenty for the distribution and keeps RSS the engine's own.
+            if k % 10 != 0 {
+                continue;
+            }
+            let d = w.params.mean_diameter;
+            overlaps.extend(w.contacts().gap.iter().map(|g| (-g).max(0.0) / d * 100.0));
+        }
+        let wall = t0.elapsed().as_secs_f64();
+        let solve = w.stage_times().solve - solve_before;
+        overlaps.sort_by(f64::total_cmp);
+        let mean_ov = overlaps.iter().sum::<f64>() / overlaps.len().max(1) as f64;
+        let p99 = overlaps
+            .get(overlaps.len() * 99 / 100)
+            .copied()
+            .unwrap_or(0.0);
+        let max_ov = overlaps.last().copied().unwrap_or(0.0);
+        let per_sim_s = wall / seconds;
+        let ns_update = solve * 1e9 / updates.max(1.0);
+        let sweeps_step = sweeps as f64 / steps as f64;
+        println!(
+            "== {mode}: {} grains, {} rpm, dt = {} s, tol = {}, check every {}, \
+                  <= {} sweeps, {} steps measured after {spinup} s of rotation",
+            w.grains.len(),
+            6,
+            config.solver.dt,
+            config.solver.tol,
+            config.solver.check_every,
+            config.solver.check_every * config.solver.max_checks,
+            steps
+        );
+        println!("wall seconds per simulated second : {per_sim_s:.1}");
+        println!("sweeps per step                   : {sweeps_step:.1}");
+        println!(
+            "active contacts (mean)            : {:.0} ({:.2} per grain)",
+            active as f64 / steps as f64,
+            active as f64 / steps as f64 / w.grains.len() as f64
+        );
+        println!("ns per active-contact update      : {ns_update:.2} (solver stage only)");
+        println!(
+            "solver share of step time         : {:.0} %",
+            100.0 * solve / wall
+        );
+        println!("unconverged steps                 : {unconverged} of {steps}");
+        println!("overlap % d mean / p99 / max      : {mean_ov:.3} / {p99:.3} / {max_ov:.3}");
+        println!(
+            "surface angle                     : {:.1}°",
+            w.surface_angle_deg()
+        );
+        println!(
+            "peak RSS                          : {:.1} MiB",
+            peak_rss_mib()
+        );
+        if mode == "lmgc" {
+            println!(
+                "vs LMGC90 (same settings, this machine): sweeps/step {:.2}x, wall s/sim s \
+                      {:.1}x faster, ns per contact sweep {:.1}x faster",
+                sweeps_step / LMGC90_SWEEPS_PER_STEP,
+                LMGC90_WALL_S_PER_SIM_S / per_sim_s,
+                LMGC90_NS_PER_CONTACT_SWEEP / ns_update
+            );
+        }
+    }
+}

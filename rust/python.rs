@@ -1,0 +1,273 @@
+//! The thin pyo3 layer: `drumrheo._core`. Arguments are converted, errors mapped to the
+//! exception classes of `drumrheo.errors` (one conversion point), long loops run with the GIL
+//! released and check for Ctrl-C between chunks. Docstrings and argument handling live in the
+//! Python wrappers (`drumrheo.engine`, `drumrheo.config`).
+
+use numpy::{IntoPyArray, PyArray1};
+use pyo3::exceptions::PyRuntimeError;
+use pyo3::prelude::*;
+use pyo3::types::{PyBytes, PyDict};
+
+use crate::config::{run_seed, ConfigError, DrumConfig};
+use crate::packing::{build_world, settle};
+use crate::snapshot;
+use crate::world::{ContactRecords, EngineError, GrainRecords, World};
+
+fn error_of(py: Python<'_>, class: &str, message: String) -> PyErr {
+    match py
+        .import("drumrheo.errors")
+        .and_then(|m| m.getattr(class))
+        .and_then(|c| c.call1((message.clone(),)))
+    {
+        Ok(value) => PyErr::from_value(value),
+        Err(_) => PyRuntimeError::new_err(message),
+    }
+}
+
+fn config_err(py: Python<'_>, e: ConfigError) -> PyErr {
+    error_of(py, "ConfigError", e.0)
+}
+
+fn engine_err(py: Python<'_>, e: EngineError) -> PyErr {
+    error_of(py, "SimulationError", e.to_string())
+}
+
+/// Parses and validates a config given as JSON (from a dict) and returns it resolved, as JSON.
+#[pyfunction]
+fn resolve_config_json(py: Python<'_>, text: &str) -> PyResult<String> {
+    DrumConfig::from_json(text)
+        .map(|c| c.to_json())
+        .map_err(|e| config_err(py, e))
+}
+
+#[pyfunction]
+fn resolve_config_toml(py: Python<'_>, text: &str) -> PyResult<String> {
+    DrumConfig::from_toml(text)
+        .map(|c| c.to_json())
+        .map_err(|e| config_err(py, e))
+}
+
+#[pyfunction]
+fn preset_json(py: Python<'_>, name: &str) -> PyResult<String> {
+    DrumConfig::preset(name)
+        .map(|c| c.to_json())
+        .map_err(|e| config_err(py, e))
+}
+
+#[pyfunction]
+fn preset_names() -> Vec<&'static str> {
+    crate::config::PRESETS.iter().map(|(n, _)| *n).collect()
+}
+
+#[pyfunction]
+fn config_to_toml(py: Python<'_>, json: &str) -> PyResult<String> {
+    DrumConfig::from_json(json)
+        .map(|c| c.to_toml())
+        .map_err(|e| config_err(py, e))
+}
+
+/// Steps between frames at `rpm` (error if one turn is not a whole number of them).
+#[pyfunction]
+fn steps_per_frame(py: Python<'_>, json: &str, rpm: f64) -> PyResult<u64> {
+    let c = DrumConfig::from_json(json).map_err(|e| config_err(py, e))?;
+    c.steps_per_frame(rpm).map_err(|e| config_err(py, e))
+}
+
+#[pyfunction(name = "run_seed")]
+fn run_seed_py(base: u64, rpm: f64, run: u32) -> u64 {
+    run_seed(base, rpm, run)
+}
+
+/// One simulated drum.
+#[pyclass(module = "drumrheo._core", name = "World")]
+struct PyWorld {
+    world: World,
+    config: Option<DrumConfig>,
+    grains: GrainRecords,
+}
+
+fn array<'py, T: numpy::Element>(py: Python<'py>, v: Vec<T>) -> Bound<'py, PyArray1<T>> {
+    v.into_pyarray(py)
+}
+
+#[pymethods]
+impl PyWorld {
+    /// A packed drum at rest from a resolved config (JSON) and a seed.
+    #[staticmethod]
+    fn from_config(py: Python<'_>, json: &str, seed: u64) -> PyResult<Self> {
+        let config = DrumConfig::from_json(json).map_err(|e| config_err(py, e))?;
+        let world = build_world(&config, seed).map_err(|e| config_err(py, e))?;
+        Ok(Self {
+            world,
+            config: Some(config),
+            grains: GrainRecords::default(),
+        })
+    }
+
+    #[staticmethod]
+    fn restore(py: Python<'_>, data: &[u8], config_json: Option<&str>) -> PyResult<Self> {
+        let world =
+            snapshot::restore(data).map_err(|e| error_of(py, "DatasetError", e.to_string()))?;
+        let config = match config_json {
+            Some(j) => Some(DrumConfig::from_json(j).map_err(|e| config_err(py, e))?),
+            None => None,
+        };
+        Ok(Self {
+            world,
+            config,
+            grains: GrainRecords::default(),
+        })
+    }
+
+    fn save<'py>(&self, py: Python<'py>) -> Bound<'py, PyBytes> {
+        PyBytes::new(py, &snapshot::save(&self.world))
+    }
+
+    /// Settles under gravity with the drum at rest; returns (steps, time, mean KE, settled).
+    fn settle(&mut self, py: Python<'_>) -> PyResult<(u64, f64, f64, bool)> {
+        let config = self
+            .config
+            .clone()
+            .ok_or_else(|| error_of(py, "ConfigError", "settle needs the world's config".into()))?;
+        let world = &mut self.world;
+        let mut interrupted = false;
+        let mut checked = std::time::Instant::now();
+        let report = py.detach(|| {
+            settle(world, &config, |_| {
+                if checked.elapsed().as_millis() > 200 {
+                    checked = std::time::Instant::now();
+                    interrupted = Python::attach(|py| py.check_signals().is_err());
+                }
+                !interrupted
+            })
+        });
+        if interrupted {
+            return Err(pyo3::exceptions::PyKeyboardInterrupt::new_err(
+                "interrupted while settling",
+            ));
+        }
+        let r = report.map_err(|e| engine_err(py, e))?;
+        Ok((r.steps, r.time, r.mean_kinetic_energy, r.settled))
+    }
+
+    /// Advances `n` steps with the GIL released, checking for Ctrl-C every `chunk` steps.
+    #[pyo3(signature = (n, chunk = 200))]
+    fn advance(&mut self, py: Python<'_>, n: u64, chunk: u64) -> PyResult<()> {
+        let mut left = n;
+        while left > 0 {
+            let k = left.min(chunk.max(1));
+            let world = &mut self.world;
+            py.detach(|| world.advance(k))
+                .map_err(|e| engine_err(py, e))?;
+            left -= k;
+            py.check_signals()?;
+        }
+        Ok(())
+    }
+
+    fn set_rpm(&mut self, rpm: f64) {
+        self.world.set_drum_omega(DrumConfig::omega(rpm));
+    }
+
+    #[getter]
+    fn drum_omega(&self) -> f64 {
+        self.world.drum.map_or(0.0, |d| d.omega)
+    }
+
+    #[getter]
+    fn step(&self) -> u64 {
+        self.world.step_count()
+    }
+
+    #[getter]
+    fn time(&self) -> f64 {
+        self.world.time()
+    }
+
+    #[getter]
+    fn n_grains(&self) -> usize {
+        self.world.grains.len()
+    }
+
+    #[getter]
+    fn unconverged_steps(&self) -> u64 {
+        self.world.unconverged_steps()
+    }
+
+    fn surface_angle_deg(&self) -> f64 {
+        self.world.surface_angle_deg()
+    }
+
+    /// Statistics of the last step.
+    fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let s = self.world.stats();
+        let d = PyDict::new(py);
+        d.set_item("step", s.step)?;
+        d.set_item("time", s.time)?;
+        d.set_item("candidate_contacts", s.candidate_contacts)?;
+        d.set_item("active_contacts", s.active_contacts)?;
+        d.set_item("sweeps", s.sweeps)?;
+        d.set_item("converged", s.converged)?;
+        d.set_item("mean_dv_or", s.mean_dv_or)?;
+        d.set_item("quad_dv", s.quad_dv)?;
+        d.set_item("quad_dvr", s.quad_dvr)?;
+        d.set_item("max_overlap", s.max_overlap)?;
+        d.set_item("kinetic_energy", s.kinetic_energy)?;
+        d.set_item("wall_torque", s.wall_torque)?;
+        d.set_item("wall_power", s.wall_power)?;
+        d.set_item("wall_force", (s.wall_force[0], s.wall_force[1]))?;
+        d.set_item("unconverged_steps", self.world.unconverged_steps())?;
+        Ok(d)
+    }
+
+    /// Per-grain state and contact moments by grain id, as numpy arrays.
+    fn grains<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        self.world.grain_records(&mut self.grains);
+        let g = self.grains.clone();
+        let d = PyDict::new(py);
+        d.set_item("radius", array(py, g.radius))?;
+        d.set_item("x", array(py, g.x))?;
+        d.set_item("y", array(py, g.y))?;
+        d.set_item("vx", array(py, g.vx))?;
+        d.set_item("vy", array(py, g.vy))?;
+        d.set_item("omega", array(py, g.omega))?;
+        d.set_item("sxx", array(py, g.sxx))?;
+        d.set_item("sxy", array(py, g.sxy))?;
+        d.set_item("syx", array(py, g.syx))?;
+        d.set_item("syy", array(py, g.syy))?;
+        d.set_item("n_contacts", array(py, g.n_contacts))?;
+        Ok(d)
+    }
+
+    /// Active contacts of the last step by grain id (j = -1 drum), forces in N per m.
+    fn contacts<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let mut c = ContactRecords::default();
+        self.world.contact_records(&mut c);
+        let d = PyDict::new(py);
+        d.set_item("i", array(py, c.i))?;
+        d.set_item("j", array(py, c.j))?;
+        d.set_item("cx", array(py, c.cx))?;
+        d.set_item("cy", array(py, c.cy))?;
+        d.set_item("nx", array(py, c.nx))?;
+        d.set_item("ny", array(py, c.ny))?;
+        d.set_item("gap", array(py, c.gap))?;
+        d.set_item("rn", array(py, c.f_n))?;
+        d.set_item("rt", array(py, c.f_t))?;
+        d.set_item("status", array(py, c.status))?;
+        Ok(d)
+    }
+}
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("__version__", crate::VERSION)?;
+    m.add_function(wrap_pyfunction!(resolve_config_json, m)?)?;
+    m.add_function(wrap_pyfunction!(resolve_config_toml, m)?)?;
+    m.add_function(wrap_pyfunction!(preset_json, m)?)?;
+    m.add_function(wrap_pyfunction!(preset_names, m)?)?;
+    m.add_function(wrap_pyfunction!(config_to_toml, m)?)?;
+    m.add_function(wrap_pyfunction!(steps_per_frame, m)?)?;
+    m.add_function(wrap_pyfunction!(run_seed_py, m)?)?;
+    m.add_class::<PyWorld>()?;
+    Ok(())
+}

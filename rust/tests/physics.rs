@@ -1,0 +1,236 @@
+//! The engine cases of PHYSICS.md §6, each against its analytic value.
+
+use drumrheo::grains::GrainSet;
+use drumrheo::packing::{build_world, settle};
+use drumrheo::{DrumConfig, EngineParams, World};
+
+const DENSITY: f64 = 2700.0;
+
+fn params(dt: f64, gravity: f64) -> EngineParams {
+    EngineParams {
+        dt,
+        theta: 0.5,
+        gravity,
+        e_n: 0.46,
+        e_n_wall: 0.46,
+        e_t: 0.0,
+        mu: 0.4,
+        mu_wall: 0.95,
+        tol: 1e-10,
+        check_every: 1,
+        max_checks: 1000,
+        relaxation: 1.0,
+        alert: 0.05 * 3.3e-3,
+        resort_every: 0,
+        threads: 1,
+        max_speed: 100.0,
+        mean_diameter: 3.3e-3,
+    }
+}
+
+fn one_disk(x: f64, y: f64, r: f64) -> GrainSet {
+    let mut g = GrainSet::default();
+    g.push(x, y, r, DENSITY);
+    g
+}
+
+#[test]
+fn free_fall_is_exact_to_round_off() {
+    // θ = 1/2 is the trapezoidal rule: exact for constant acceleration.
+    let (h, g0) = (1e-3, 9.81);
+    let mut w = World::new(params(h, g0), one_disk(0.0, 1.0, 1.5e-3), 0);
+    w.grains.vx[0] = 0.3;
+    w.grains.vy[0] = 2.0;
+    w.advance(1000).unwrap();
+    let t = w.time();
+    assert!((t - 1.0).abs() < 1e-15);
+    let y = 1.0 + 2.0 * t - 0.5 * g0 * t * t;
+    assert!(
+        (w.grains.y[0] - y).abs() < 1e-12,
+        "{} vs {y}",
+        w.grains.y[0]
+    );
+    assert!((w.grains.x[0] - 0.3 * t).abs() < 1e-13);
+    assert!((w.grains.vy[0] - (2.0 - g0 * t)).abs() < 1e-12);
+}
+
+#[test]
+fn resting_disk_keeps_its_gap_and_carries_its_weight() {
+    let (big_r, r) = (0.05, 1.65e-3);
+    let d = 2.0 * r;
+    // A hair of overlap so the contact is active from the first step.
+    let y0 = -(big_r - r) - 1e-12;
+    let mut w = World::new(params(5e-4, 9.81), one_disk(0.0, y0, r), 0).with_drum(big_r, 0.0);
+    let gap0 = big_r - w.grains.y[0].abs() - r;
+    let m = w.grains.mass(0);
+    for _ in 0..10_000 {
+        w.step().unwrap();
+        let gap = big_r - w.grains.y[0].abs() - r;
+        assert!((gap - gap0).abs() < 1e-6 * d, "gap drift {}", gap - gap0);
+        // R_n / h = m g (PHYSICS.md §6), to solver round-off.
+        let f_n = w.contacts().r_n[0] / w.params.dt;
+        assert!(
+            (f_n - m * 9.81).abs() < 1e-9 * m * 9.81,
+            "{f_n} vs {}",
+            m * 9.81
+        );
+    }
+    assert_eq!(w.contacts().len(), 1);
+    let f = w.stats().wall_force;
+    assert!((f[1] - m * 9.81).abs() < 1e-9 * m * 9.81 && f[0].abs() < 1e-12);
+}
+
+#[test]
+fn normal_wall_impact_rebounds_with_e_n() {
+    let r = 1.5e-3;
+    let mut p = params(1e-4, 0.0);
+    p.e_n_wall = 0.46;
+    let mut w = World::new(p, one_disk(0.0, r + 2e-4, r), 0).with_segment([-1.0, 0.0], [1.0, 0.0]);
+    w.grains.vy[0] = -1.0;
+    for _ in 0..100 {
+        w.step().unwrap();
+    }
+    let ratio = -w.grains.vy[0] / -1.0;
+    assert!((ratio - 0.46).abs() < 0.01 * 0.46, "rebound ratio {ratio}");
+    assert!(w.grains.y[0] > r + 1e-3, "it must have left the wall");
+}
+
+#[test]
+fn head_on_impact_keeps_momentum_and_rebounds_with_e_n() {
+    let mut g = GrainSet::default();
+    g.push(-2.0e-3, 0.0, 1.5e-3, DENSITY);
+    g.push(2.0e-3, 0.0, 1.8e-3, DENSITY);
+    let mut w = World::new(params(1e-5, 0.0), g, 0);
+    w.grains.vx[0] = 1.0;
+    w.grains.vx[1] = -0.5;
+    let (m0, m1) = (w.grains.mass(0), w.grains.mass(1));
+    let p0 = m0 * 1.0 + m1 * -0.5;
+    for _ in 0..400 {
+        w.step().unwrap();
+        let p = m0 * w.grains.vx[0] + m1 * w.grains.vx[1];
+        assert!(
+            (p - p0).abs() <= 1e-15 * p0.abs().max(m0),
+            "momentum {p} vs {p0}"
+        );
+        assert!(w.grains.vy[0] == 0.0 && w.grains.vy[1] == 0.0);
+    }
+    let rel_after = w.grains.vx[1] - w.grains.vx[0];
+    let ratio = rel_after / 1.5;
+    assert!((ratio - 0.46).abs() < 0.01 * 0.46, "rebound ratio {ratio}");
+}
+
+/// A disk touching a straight wall inclined at `alpha`, released from rest.
+fn incline(alpha: f64, mu: f64) -> (f64, f64) {
+    let r = 1.5e-3;
+    let mut p = params(1e-4, 9.81);
+    p.mu_wall = mu;
+    let (c, s) = (alpha.cos(), alpha.sin());
+    // Wall through the origin, going down to the right; n = (sin α, cos α) points into the disk.
+    let a = [-1.0 * c, 1.0 * s];
+    let b = [1.0 * c, -1.0 * s];
+    let mut w = World::new(p, one_disk(r * s - 1e-14, r * c - 1e-14, r), 0).with_segment(a, b);
+    let steps = 2000;
+    w.advance(steps).unwrap();
+    let t = w.time();
+    let v_along = w.grains.vx[0] * c - w.grains.vy[0] * s;
+    (v_along / t, w.grains.omega[0] / t)
+}
+
+#[test]
+fn incline_rolls_without_sliding_below_tan_alpha_3mu() {
+    let (alpha, mu) = (20f64.to_radians(), 0.2);
+    assert!(alpha.tan() < 3.0 * mu);
+    let (acc, spin) = incline(alpha, mu);
+    let expected = 2.0 / 3.0 * 9.81 * alpha.sin();
+    assert!(
+        (acc - expected).abs() < 1e-6 * expected,
+        "{acc} vs {expected}"
+    );
+    // Rolling down to the right turns the disk clockwise: ω̇ = −a / r.
+    assert!(
+        (spin + expected / 1.5e-3).abs() < 1e-6 * expected / 1.5e-3,
+        "{spin}"
+    );
+}
+
+#[test]
+fn incline_slides_above_tan_alpha_3mu() {
+    let (alpha, mu) = (40f64.to_radians(), 0.2);
+    assert!(alpha.tan() > 3.0 * mu);
+    let (acc, spin) = incline(alpha, mu);
+    let expected = 9.81 * (alpha.sin() - mu * alpha.cos());
+    assert!(
+        (acc - expected).abs() < 1e-6 * expected,
+        "{acc} vs {expected}"
+    );
+    let spin_up = 2.0 * mu * 9.81 * alpha.cos() / 1.5e-3;
+    assert!(
+        (spin + spin_up).abs() < 1e-6 * spin_up,
+        "{spin} vs {spin_up}"
+    );
+}
+
+#[test]
+fn single_disk_in_rotating_drum_rolls_without_slip() {
+    let (big_r, r) = (0.05, 1.65e-3);
+    let omega_drum = 6.0 * std::f64::consts::TAU / 60.0;
+    let mut p = params(5e-4, 9.81);
+    p.tol = 1e-6;
+    p.check_every = 5;
+    let mut w =
+        World::new(p, one_disk(0.0, -(big_r - r) - 1e-12, r), 0).with_drum(big_r, omega_drum);
+    w.advance(4000).unwrap();
+    // Rolling without slip about the bottom: ω r = Ω R at the contact, averaged over the
+    // rolling-pendulum oscillation that the spin-up leaves behind.
+    let n = 80_000;
+    let mut sum = 0.0;
+    for _ in 0..n {
+        w.step().unwrap();
+        sum += w.grains.omega[0];
+    }
+    let mean = sum / n as f64;
+    let expected = omega_drum * big_r / r;
+    assert!(
+        (mean - expected).abs() < 0.01 * expected,
+        "{mean} vs {expected}"
+    );
+}
+
+#[test]
+fn small_drum_rolls_continuously_with_a_steady_surface() {
+    // The quick preset: a 390-disk drum of ~32 d at the paper's solver tolerance.
+    let mut config = DrumConfig::preset("quick").unwrap();
+    config.drum.rpm = vec![24.0];
+    let mut w = build_world(&config, 7).unwrap();
+    let settled = settle(&mut w, &config, |_| true).unwrap();
+    assert!(settled.settled, "{settled:?}");
+    let omega = DrumConfig::omega(24.0);
+    w.set_drum_omega(omega);
+    let turn = (60.0 / 24.0 / config.solver.dt).round() as u64;
+    w.advance(turn).unwrap();
+    let (mut angles, mut unconverged) = (Vec::new(), 0);
+    for k in 0..turn {
+        let s = *w.step().unwrap();
+        unconverged += u64::from(!s.converged);
+        if k % 50 == 0 {
+            angles.push(w.surface_angle_deg());
+        }
+    }
+    let mean = angles.iter().sum::<f64>() / angles.len() as f64;
+    let spread = angles.iter().fold(0.0f64, |m, a| m.max((a - mean).abs()));
+    // Continuous rolling: a surface angle near the 21–24° LMGC90 sees at N = 1000, steady
+    // within a few degrees over the second turn.
+    assert!(mean > 15.0 && mean < 35.0, "mean surface angle {mean}");
+    assert!(
+        spread < 4.0,
+        "surface angle wanders by {spread}° (mean {mean})"
+    );
+    assert!(
+        (unconverged as f64) < 0.01 * turn as f64,
+        "{unconverged} unconverged of {turn}"
+    );
+    for i in 0..w.grains.len() {
+        let dist = (w.grains.x[i].powi(2) + w.grains.y[i].powi(2)).sqrt();
+        assert!(dist + w.grains.radius[i] < config.drum.radius * (1.0 + 1e-3));
+    }
+}
