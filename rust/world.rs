@@ -656,7 +656,7 @@ impl World {
 
     fn resort_if_due(&mut self) {
         let every = self.params.resort_every as u64;
-        if every == 0 || self.step % every != 0 || self.grains.len() < 2 {
+        if every == 0 || !self.step.is_multiple_of(every) || self.grains.len() < 2 {
             return;
         }
         let cells = self.grid.cell_of();

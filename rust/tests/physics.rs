@@ -126,8 +126,8 @@ fn incline(alpha: f64, mu: f64) -> (f64, f64) {
     p.mu_wall = mu;
     let (c, s) = (alpha.cos(), alpha.sin());
     // Wall through the origin, going down to the right; n = (sin α, cos α) points into the disk.
-    let a = [-1.0 * c, 1.0 * s];
-    let b = [1.0 * c, -1.0 * s];
+    let a = [-c, s];
+    let b = [c, -s];
     let mut w = World::new(p, one_disk(r * s - 1e-14, r * c - 1e-14, r), 0).with_segment(a, b);
     let steps = 2000;
     w.advance(steps).unwrap();
