@@ -29,6 +29,7 @@ FRAMES = 400
 
 def write(root: Path, runs: int, compression: str) -> int:
     import pyarrow as pa
+
     from drumrheo import synthetic as sy
     from drumrheo.dataset import GRAINS_SCHEMA
 
@@ -86,6 +87,7 @@ def measure_pandas(root: str, runs: int, exact: bool) -> dict:
     import glob
 
     import pandas as pd
+
     from drumrheo.dataset import open_dataset
     from drumrheo.fields import analysis_basis, measure_surface
 

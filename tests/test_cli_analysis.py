@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
+
 from drumrheo import synthetic as sy
 from drumrheo.cli import main
 

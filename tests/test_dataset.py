@@ -10,6 +10,7 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+
 from drumrheo import synthetic as sy
 from drumrheo.dataset import (
     CONTACTS_SCHEMA,

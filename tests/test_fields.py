@@ -15,10 +15,11 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 import pytest
+from scipy import integrate
+
 from drumrheo import synthetic as sy
 from drumrheo.fields import add_overlap_primitives, analysis_basis, grain_scale_fields
 from drumrheo.tensors import FIELD_COLUMNS
-from scipy import integrate
 
 DRUM = sy.SyntheticDrum()
 D = DRUM.mean_diameter

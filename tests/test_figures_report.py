@@ -7,13 +7,14 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
+from matplotlib.figure import Figure
+from PIL import Image
+
 from drumrheo import synthetic as sy
 from drumrheo.analyze import analyze
 from drumrheo.errors import DatasetError
 from drumrheo.figures import FIGURES, load_results, render_figures
 from drumrheo.tensors import FIELD_COLUMNS
-from matplotlib.figure import Figure
-from PIL import Image
 
 
 @pytest.fixture(scope="module")

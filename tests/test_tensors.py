@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from drumrheo.fields import SUM_COLUMNS, SpeedInfo, spread_overlaps
 from drumrheo.tensors import derive, masked_gradient, principal_angle_deg, wrap_deg
 
