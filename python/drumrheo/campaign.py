@@ -1,0 +1,82 @@
+"""`drumrheo reproduce`: the whole study in one call — simulate, analyze, figures, report.
+
+Each stage is the public function a notebook would call (`drumrheo.simulate`, `drumrheo.analyze`),
+so this module only chains them, stops when a run failed (a report over part of an ensemble would
+silently change its statistics), and records how long each stage took. Rerunning after a failure
+or Ctrl-C resumes: complete runs are skipped.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from drumrheo.config import load_config, preset_names
+from drumrheo.errors import ConfigError, SimulationError
+
+
+def _say(progress: bool, message: str) -> None:
+    if progress:
+        print(f"drumrheo reproduce: {message}", file=sys.stderr, flush=True)
+
+
+def reproduce(
+    preset: str,
+    out: str | Path | None = None,
+    *,
+    scheduler: str | Path | None = None,
+    workers: int | None = None,
+    progress: bool = True,
+    **simulate_options: Any,
+) -> Path:
+    """Simulate the preset's campaign, analyze it, render figures 1–6; return report.html's path.
+
+    ``out`` defaults to ``drumrheo-<preset>``; the dataset goes there and the analysis to
+    ``OUT/results``. ``scheduler`` and ``workers`` are those of `drumrheo.simulate.simulate`, as
+    are any further keywords (``security``, ``tls_ca_file``, ``threads``, …). Raises
+    `SimulationError` naming the failed runs if any run failed (the complete ones are kept).
+    """
+    from drumrheo.analyze import analyze
+    from drumrheo.simulate import simulate
+
+    names = preset_names()
+    if preset not in names:
+        raise ConfigError(f"preset = {preset!r}: allowed one of {', '.join(names)}")
+    root = Path(out) if out is not None else Path(f"drumrheo-{preset}")
+    config = load_config(preset)
+    n_runs = len(config["drum"]["rpm"]) * int(config["protocol"]["runs"])
+    _say(progress, f"simulating {n_runs} run(s) of preset {preset!r} into {root}")
+    t0 = time.perf_counter()
+    summary = simulate(preset, root, scheduler=scheduler, workers=workers, progress=progress,
+                       **simulate_options)
+    t_sim = time.perf_counter() - t0
+    _say(progress, summary.describe())
+    if not summary.ok:
+        failed = summary.failed
+        first = failed[0]
+        raise SimulationError(
+            f"{len(failed)} of {len(summary.results)} run(s) failed ({first.label}: "
+            f"{first.error}); complete runs are kept in {summary.out}, rerun to retry"
+        )
+    _say(progress, "analyzing")
+    t1 = time.perf_counter()
+    results = analyze(summary.out, summary.out / "results", progress=progress)
+    t_ana = time.perf_counter() - t1
+    timing = {
+        "preset": preset,
+        "runs": n_runs,
+        "computed": summary.count("done"),
+        "skipped": summary.count("skipped"),
+        "cluster": summary.cluster,
+        "simulate_s": t_sim,
+        "analyze_s": t_ana,
+        "total_s": time.perf_counter() - t0,
+        "run_wall_s": {r.label: r.wall_s for r in summary.results if r.status == "done"},
+    }
+    (results / "reproduce.json").write_text(json.dumps(timing, indent=1))
+    report = results / "report.html"
+    _say(progress, f"done in {timing['total_s']:.0f} s")
+    return report
