@@ -9,6 +9,7 @@ pub mod broad_phase;
 pub mod config;
 pub mod grains;
 pub mod packing;
+pub mod protocol;
 #[cfg(feature = "python")]
 mod python;
 pub mod recorder;
