@@ -17,6 +17,8 @@ pub struct CellGrid {
     cell_start: Vec<u32>,
     slots: Vec<u32>,
     cell_of: Vec<u32>,
+    /// Scratch insertion cursors (kept so a rebuild does not allocate).
+    cursor: Vec<u32>,
 }
 
 /// Above this many cells per grain the grid is coarsened: a few escaped grains must not make
@@ -74,11 +76,12 @@ impl CellGrid {
         }
         self.slots.clear();
         self.slots.resize(n, 0);
-        let mut fill = self.cell_start.clone();
+        self.cursor.clear();
+        self.cursor.extend_from_slice(&self.cell_start);
         for i in 0..n {
             let c = self.cell_of[i] as usize;
-            self.slots[fill[c] as usize] = i as u32;
-            fill[c] += 1;
+            self.slots[self.cursor[c] as usize] = i as u32;
+            self.cursor[c] += 1;
         }
     }
 

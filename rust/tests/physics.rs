@@ -234,3 +234,24 @@ fn small_drum_rolls_continuously_with_a_steady_surface() {
         assert!(dist + w.grains.radius[i] < config.drum.radius * (1.0 + 1e-3));
     }
 }
+
+#[test]
+fn paper_packing_settles_with_the_free_surface_near_the_centre() {
+    // PHYSICS.md §1: 7183 disks cover 0.775 of half the drum, so at a settled bulk volume
+    // fraction near 0.8 the free surface passes near the centre (measured: about −4 d, i.e.
+    // −0.06 R, at ν ≈ 0.84).
+    let config = DrumConfig::preset("paper").unwrap();
+    let mut w = build_world(&config, 11).unwrap();
+    let report = settle(&mut w, &config, |_| true).unwrap();
+    assert!(report.settled, "{report:?}");
+    let big_r = config.drum.radius;
+    let g = &w.grains;
+    let mut tops: Vec<f64> =
+        (0..g.len()).filter(|&i| g.x[i].abs() < 0.05).map(|i| g.y[i] + g.radius[i]).collect();
+    tops.sort_by(f64::total_cmp);
+    let surface = tops[tops.len() - 5];
+    assert!(surface > -0.08 * big_r && surface < 0.02 * big_r, "surface at {surface} m");
+    for i in 0..g.len() {
+        assert!((g.x[i].powi(2) + g.y[i].powi(2)).sqrt() + g.radius[i] < big_r * 1.001);
+    }
+}
