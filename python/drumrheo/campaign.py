@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from drumrheo.config import load_config, preset_names
+from drumrheo.config import ConfigSource, load_config, preset_names
 from drumrheo.errors import ConfigError, SimulationError
 
 
@@ -24,7 +24,7 @@ def _say(progress: bool, message: str) -> None:
 
 
 def reproduce(
-    preset: str,
+    preset: ConfigSource,
     out: str | Path | None = None,
     *,
     scheduler: str | Path | None = None,
@@ -34,23 +34,28 @@ def reproduce(
 ) -> Path:
     """Simulate the preset's campaign, analyze it, render figures 1–6; return report.html's path.
 
-    ``out`` defaults to ``drumrheo-<preset>``; the dataset goes there and the analysis to
-    ``OUT/results``. ``scheduler`` and ``workers`` are those of `drumrheo.simulate.simulate`, as
-    are any further keywords (``security``, ``tls_ca_file``, ``threads``, …). Raises
+    ``preset`` names a shipped preset (``quick``, ``paper``); a TOML path or a config dict works
+    too (then ``out`` is required). ``out`` defaults to ``drumrheo-<preset>``; the dataset goes
+    there and the analysis to ``OUT/results``. ``scheduler`` and ``workers`` are those of
+    `drumrheo.simulate.simulate`, as are any further keywords (``security``, ``tls_ca_file``,
+    ``threads``, …). Raises
     `SimulationError` naming the failed runs if any run failed (the complete ones are kept).
     """
     from drumrheo.analyze import analyze
     from drumrheo.simulate import simulate
 
     names = preset_names()
-    if preset not in names:
+    is_name = isinstance(preset, str) and not preset.endswith(".toml")
+    if is_name and preset not in names:
         raise ConfigError(f"preset = {preset!r}: allowed one of {', '.join(names)}")
+    if out is None and not is_name:
+        raise ConfigError("out: required when the campaign is a config rather than a preset")
     root = Path(out) if out is not None else Path(f"drumrheo-{preset}")
     config = load_config(preset)
     n_runs = len(config["drum"]["rpm"]) * int(config["protocol"]["runs"])
     _say(progress, f"simulating {n_runs} run(s) of preset {preset!r} into {root}")
     t0 = time.perf_counter()
-    summary = simulate(preset, root, scheduler=scheduler, workers=workers, progress=progress,
+    summary = simulate(config, root, scheduler=scheduler, workers=workers, progress=progress,
                        **simulate_options)
     t_sim = time.perf_counter() - t0
     _say(progress, summary.describe())
@@ -66,7 +71,7 @@ def reproduce(
     results = analyze(summary.out, summary.out / "results", progress=progress)
     t_ana = time.perf_counter() - t1
     timing = {
-        "preset": preset,
+        "preset": preset if is_name else config.get("preset"),
         "runs": n_runs,
         "computed": summary.count("done"),
         "skipped": summary.count("skipped"),

@@ -24,6 +24,7 @@ the same way. Rerunning resumes: a task whose manifest says complete returns at 
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import sys
@@ -267,6 +268,9 @@ def _connect(
             scheduler_port=0,
             dashboard_address="127.0.0.1:0",
             security=security,
+            # Runs report their own errors; Dask's warnings (e.g. on Ctrl-C, a worker killed
+            # mid-run) would only bury them.
+            silence_logs=logging.ERROR,
         )
         try:
             client = Client(cluster, security=security)

@@ -1,0 +1,241 @@
+"""Ensembles on Dask: a tiny campaign on a LocalCluster and on a real `dask scheduler` with two
+`dask worker` processes on loopback; identical data either way, resume, per-run failures, CLI.
+
+The campaign is 2 speeds × 2 runs of a 40-disk drum (R = 0.02 m) recording 10 frames over one
+turn, so each run is well under a second of engine time and the Dask start-up dominates.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import polars as pl
+import pytest
+
+from drumrheo.cli import main
+from drumrheo.config import config_to_toml, load_config, run_seed
+from drumrheo.dataset import open_dataset
+from drumrheo.simulate import simulate
+
+pytest.importorskip("drumrheo.runner")
+
+pytestmark = pytest.mark.timeout(300)
+
+SPEEDS = (60.0, 120.0)
+
+
+def tiny_config() -> dict[str, Any]:
+    # 60 and 120 rpm at dt = 1 ms: 1000 and 500 steps per turn, whole steps per frame for 10
+    # frames (PHYSICS.md §1 asks for that), and ΩR·dt = 2.5e-4 m < 0.1 d at 120 rpm.
+    return load_config(
+        "quick",
+        grains={"n": 40},
+        drum={"radius": 0.02, "rpm": list(SPEEDS)},
+        solver={"dt": 1.0e-3},
+        protocol={"runs": 2, "seed": 7, "n_frames": 10, "transient_turns": 0.1,
+                  "settle_max_s": 0.5},
+    )
+
+
+def _frames(root: Path, table: str, rpm: float, run: int) -> pl.DataFrame:
+    files = sorted((root / table / f"rpm={rpm:g}" / f"run={run}").glob("part-*.parquet"))
+    assert files, f"no {table} files for rpm={rpm:g}/run={run} in {root}"
+    return pl.concat([pl.read_parquet(f, hive_partitioning=False) for f in files])
+
+
+def assert_same_data(a: Path, b: Path) -> None:
+    for rpm in SPEEDS:
+        for run in (0, 1):
+            for table in ("grains", "stats"):
+                left, right = _frames(a, table, rpm, run), _frames(b, table, rpm, run)
+                assert left.equals(right), f"{table} rpm={rpm:g}/run={run} differ"
+
+
+# --- a real cluster: `dask scheduler` + two `dask worker` processes on 127.0.0.1 --------------
+
+
+def _stop(proc: subprocess.Popen[bytes]) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=10)
+
+
+@pytest.fixture(scope="module")
+def dask_cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
+    """Scheduler and workers as separate processes, on loopback, ports chosen by the OS."""
+    root = tmp_path_factory.mktemp("cluster")
+    sched_file = root / "scheduler.json"
+    log = (root / "dask.log").open("wb")
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}  # their logs, not our test's warnings
+    common = ["--dashboard-address", "127.0.0.1:0"]
+    procs = [subprocess.Popen(
+        [sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port", "0",
+         "--scheduler-file", str(sched_file), *common],
+        stdout=log, stderr=subprocess.STDOUT, env=env, cwd=root,
+    )]
+    try:
+        deadline = time.monotonic() + 60
+        while not sched_file.exists() or not sched_file.read_text().strip():
+            assert procs[0].poll() is None, "dask scheduler exited"
+            assert time.monotonic() < deadline, "dask scheduler did not start"
+            time.sleep(0.1)
+        address = json.loads(sched_file.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        for _ in range(2):
+            procs.append(subprocess.Popen(
+                [sys.executable, "-m", "dask", "worker", address, "--nthreads", "1",
+                 "--nworkers", "1", "--host", "127.0.0.1", *common],
+                stdout=log, stderr=subprocess.STDOUT, env=env, cwd=root,
+            ))
+        from distributed import Client
+
+        with Client(address, timeout=30) as client:
+            client.wait_for_workers(2, timeout=60)
+            pids = set(client.run(os.getpid).values())
+        yield {"address": address, "file": sched_file, "worker_pids": pids}
+    finally:
+        for proc in reversed(procs):
+            _stop(proc)
+        log.close()
+
+
+# --- the campaigns --------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def local_run(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    out = tmp_path_factory.mktemp("local") / "ds"
+    return simulate(tiny_config(), out, workers=2, progress=False)
+
+
+@pytest.fixture(scope="module")
+def remote_run(tmp_path_factory: pytest.TempPathFactory, dask_cluster: dict[str, Any]) -> Any:
+    out = tmp_path_factory.mktemp("remote") / "ds"
+    return simulate(tiny_config(), out, scheduler=dask_cluster["address"], progress=True)
+
+
+def test_local_cluster_campaign(local_run: Any) -> None:
+    assert local_run.ok, local_run.describe()
+    assert "local Dask cluster of 2 worker(s)" in local_run.cluster
+    # deterministic order: speeds as configured, then runs
+    assert [(r.rpm, r.run) for r in local_run.results] == [(s, k) for s in SPEEDS for k in (0, 1)]
+    assert all(r.status == "done" for r in local_run.results)
+    for r in local_run.results:
+        assert r.seed == run_seed(7, r.rpm, r.run)
+        assert r.manifest is not None and r.manifest["complete"] is True
+        assert r.manifest["seed"] == r.seed
+    ds = open_dataset(local_run.out)
+    assert sorted(ds.complete_runs) == [(s, k) for s in SPEEDS for k in (0, 1)]
+    assert "4 computed" in local_run.describe()
+
+
+def test_real_scheduler_gives_identical_data(local_run: Any, remote_run: Any,
+                                             dask_cluster: dict[str, Any]) -> None:
+    assert remote_run.ok, remote_run.describe()
+    assert dask_cluster["address"] in remote_run.cluster
+    # the runs really ran in the `dask worker` processes, not in this one
+    ran_in = {int(str(r.worker).rsplit(":", 1)[1]) for r in remote_run.results}
+    assert ran_in <= dask_cluster["worker_pids"] and os.getpid() not in ran_in
+    assert [r.seed for r in remote_run.results] == [r.seed for r in local_run.results]
+    assert_same_data(local_run.out, remote_run.out)
+
+
+def test_resume_recomputes_only_the_deleted_run(local_run: Any, tmp_path: Path,
+                                                dask_cluster: dict[str, Any]) -> None:
+    out = tmp_path / "ds"
+    shutil.copytree(local_run.out, out)
+    gone = (120.0, 1)
+    (out / "runs" / "rpm=120" / "run=1.json").unlink()
+    for table in ("grains", "stats", "contacts"):
+        shutil.rmtree(out / table / "rpm=120" / "run=1", ignore_errors=True)
+    kept = out / "grains" / "rpm=60" / "run=0"
+    before = {p.name: p.stat().st_mtime_ns for p in kept.iterdir()}
+    # through the scheduler file this time
+    summary = simulate(tiny_config(), out, scheduler=dask_cluster["file"], progress=False)
+    assert summary.ok, summary.describe()
+    status = {(r.rpm, r.run): r.status for r in summary.results}
+    assert status.pop(gone) == "done"
+    assert set(status.values()) == {"skipped"}
+    assert {p.name: p.stat().st_mtime_ns for p in kept.iterdir()} == before
+    assert_same_data(local_run.out, out)
+
+
+def test_a_failing_run_is_reported_and_the_rest_complete(tmp_path: Path,
+                                                         dask_cluster: dict[str, Any]) -> None:
+    from drumrheo.runner import run_one
+
+    def flaky(config: dict[str, Any], out: Path, rpm: float, run: int, **kw: Any) -> Any:
+        # defined here so it is pickled by value and runs unchanged on the workers
+        if (rpm, run) == (60.0, 1):
+            raise RuntimeError("engine exploded on purpose")
+        return run_one(config, out, rpm, run, **kw)
+
+    out = tmp_path / "ds"
+    summary = simulate(tiny_config(), out, scheduler=dask_cluster["address"], progress=False,
+                       run_fn=flaky)
+    assert not summary.ok
+    (bad,) = summary.failed
+    assert (bad.rpm, bad.run, bad.status) == (60.0, 1, "failed")
+    assert bad.error == "RuntimeError: engine exploded on purpose"
+    assert "engine exploded on purpose" in str(bad.traceback)
+    assert [r.status for r in summary.results].count("done") == 3
+    text = summary.describe()
+    assert "1 failed" in text and "rpm=60/run=1" in text and "engine exploded" in text
+    assert sorted(open_dataset(out).complete_runs) == [(60.0, 0), (120.0, 0), (120.0, 1)]
+
+
+def test_cli_simulate_resumes_and_reports(local_run: Any, tmp_path: Path,
+                                          dask_cluster: dict[str, Any],
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    config = tmp_path / "tiny.toml"
+    config.write_text(config_to_toml(tiny_config()))
+    out = tmp_path / "ds"
+    shutil.copytree(local_run.out, out)
+    args = ["simulate", "--config", str(config), "--out", str(out), "--no-progress",
+            "--scheduler", dask_cluster["address"]]
+    assert main(args) == 0
+    assert "4 already complete" in capsys.readouterr().out
+    assert main([*args, "--workers", "2"]) == 2  # --workers sizes a local cluster only
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("drumrheo: error: workers = 2") and "\n" not in err
+
+
+def test_bad_scheduler_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    args = ["simulate", "--preset", "quick", "--out", str(tmp_path / "ds"), "--no-progress"]
+    assert main([*args, "--scheduler", str(tmp_path / "missing.json")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "scheduler" in err and "\n" not in err
+
+
+def test_reproduce_tiny_campaign(tmp_path: Path, dask_cluster: dict[str, Any]) -> None:
+    from drumrheo.campaign import reproduce
+
+    report = reproduce(tiny_config(), tmp_path / "ds", scheduler=dask_cluster["address"],
+                       progress=False)
+    assert report == tmp_path / "ds" / "results" / "report.html"
+    html = report.read_text()
+    assert html.count('<img alt="fig') == 6
+    timing = json.loads((report.parent / "reproduce.json").read_text())
+    assert timing["computed"] == 4 and timing["total_s"] > 0
+
+
+@pytest.mark.slow
+def test_reproduce_quick_preset(tmp_path: Path) -> None:
+    """The README's main job, end to end (minutes: excluded from the default run)."""
+    out = tmp_path / "quick"
+    assert main(["reproduce", "--preset", "quick", "--out", str(out), "--no-progress"]) == 0
+    html = (out / "results" / "report.html").read_text()
+    assert html.count('<img alt="fig') == 6
