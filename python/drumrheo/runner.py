@@ -64,7 +64,7 @@ def read_manifest(path: Path) -> dict[str, Any] | None:
     """A run manifest, or None when there is none."""
     try:
         text = path.read_text()
-    except FileNotFoundError:
+    except (FileNotFoundError, NotADirectoryError):
         return None
     except OSError as err:
         raise DatasetError(f"{path}: unreadable run manifest ({err.strerror})") from None
