@@ -4,8 +4,12 @@ against the straightforward pandas groupby a user would write (per row, on a sub
     python benchmarks/analysis.py [--dir /tmp/drumrheo-bench] [--runs-small 4] [--runs-large 15]
 
 Dataset: a paper-sized drum (R = 0.225 m, d = 3.3 mm, ~8.4k grains on a jittered triangular
-lattice), 400 frames per run, random velocities and moments, snappy-compressed Parquet. Each
-measurement runs in a fresh Python process so that peak RSS (ru_maxrss) is its own.
+lattice), 400 frames per run, random velocities and moments. ``--compression zstd`` (the default)
+writes what the engine's recorder writes (rust/recorder.rs): zstd level 1, BYTE_STREAM_SPLIT and
+no dictionary for the continuous float columns, DELTA_BINARY_PACKED grain ids, row groups of 10
+frames, part files of 100 frames; ``snappy`` is pyarrow's default layout (2 parts per run, row
+groups of 1 Mi rows), for comparison. Each measurement runs in a fresh Python process so that
+peak RSS (ru_maxrss) is its own.
 """
 
 from __future__ import annotations
@@ -25,6 +29,27 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "python"))
 
 FRAMES = 400
+# the recorder's defaults (rust/config.rs, rust/recorder.rs)
+FRAMES_PER_ROW_GROUP = 10
+FRAMES_PER_PART = 100
+FLOAT_COLUMNS = ["radius", "x", "y", "vx", "vy", "omega", "sxx", "sxy", "syx", "syy"]
+
+
+def parquet_layout(compression: str, grains: int) -> tuple[int, dict]:
+    """(parts per run, pyarrow write options) of a layout."""
+    if compression == "snappy":
+        return 2, {}
+    if compression != "zstd":
+        raise SystemExit(f"--compression: expected zstd or snappy, got {compression!r}")
+    dictionary = ["frame", "t", "n_contacts"]
+    return FRAMES // FRAMES_PER_PART, {
+        "compression_level": 1,
+        "use_dictionary": dictionary,
+        "column_encoding": {"grain": "DELTA_BINARY_PACKED"}
+        | dict.fromkeys(FLOAT_COLUMNS, "BYTE_STREAM_SPLIT"),
+        "row_group_size": FRAMES_PER_ROW_GROUP * grains,
+        "write_statistics": True,
+    }
 
 
 def write(root: Path, runs: int, compression: str) -> int:
@@ -64,8 +89,9 @@ def write(root: Path, runs: int, compression: str) -> int:
             "n_contacts": rng.integers(0, 6, m).astype(np.uint16),
         }
         table = pa.Table.from_pydict(cols, schema=GRAINS_SCHEMA)
-        sy.write_run(root, drum, 6.0, run, table, n_frames=FRAMES, parts=2,
-                     compression=compression)
+        parts, options = parquet_layout(compression, n)
+        sy.write_run(root, drum, 6.0, run, table, n_frames=FRAMES, parts=parts,
+                     compression=compression, parquet_options=options)
         rows += m
     sy.write_config(root, drum, [6.0], runs, FRAMES)
     return rows
@@ -159,7 +185,7 @@ def main() -> None:
     ap.add_argument("--dir", type=Path, default=Path("/tmp/drumrheo-bench"))
     ap.add_argument("--runs-small", type=int, default=4)
     ap.add_argument("--runs-large", type=int, default=15)
-    ap.add_argument("--compression", default="snappy")
+    ap.add_argument("--compression", default="zstd", choices=("zstd", "snappy"))
     ap.add_argument("--child", nargs="*")
     a = ap.parse_args()
     if a.child:

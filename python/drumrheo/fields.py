@@ -132,20 +132,8 @@ def add_overlap_primitives(rows: pl.LazyFrame, cell: float) -> pl.LazyFrame:
         ixf.cast(pl.Int32).alias("ix"),
         izf.cast(pl.Int32).alias("iz"),
         (rd * rd * math.pi).alias("area"),
-        (xd - (ixf - 0.5) * cell).alias("h_l"),
-        ((ixf + 0.5) * cell - xd).alias("h_r"),
-        (zd - (izf - 0.5) * cell).alias("h_d"),
-        ((izf + 0.5) * cell - zd).alias("h_u"),
     )
-    rows = rows.with_columns(
-        segment_area(pl.col(f"h_{s}"), rd).alias(f"seg_{s}") for s in "lrdu"
-    )
-    return rows.with_columns(
-        corner_area(
-            pl.col(f"h_{a}"), pl.col(f"h_{b}"), pl.col(f"seg_{a}"), pl.col(f"seg_{b}"), rd
-        ).alias(f"k_{a}{b}")
-        for a, b in ("ld", "lu", "rd", "ru")
-    )
+    return _overlap_columns(rows, cell, ixf, izf)
 
 
 def spread_overlaps(sums: dict[str, np.ndarray]) -> np.ndarray:
@@ -194,6 +182,7 @@ class SpeedInfo:
     surface_angle_deg: float = float("nan")
     surface_angle_centroid_deg: float = float("nan")
     max_radius_d: float = float("nan")
+    extent_d: float = float("nan")  # max |x|, |y| of the grain centres (d, lab), from pass 1
 
     @property
     def n_frames(self) -> int:
@@ -332,6 +321,9 @@ def measure_surface(ds: Dataset, info: SpeedInfo) -> SpeedInfo:
         int(run): int(n) for run, n in frames.sort("run").select("run", "frames").iter_rows()
     }
     info.max_radius_d = float(frames["r_max_d"].max())  # type: ignore[arg-type]
+    # lab cells of side d centred on multiples of d: |x|/d < |j| + 1/2
+    jmax = max(grid["jx"].abs().max(), grid["jy"].abs().max())  # type: ignore[type-var]
+    info.extent_d = float(jmax) + 1.0  # type: ignore[arg-type]
     a, ax, ay = (float(grid[c].sum()) for c in ("area_d2", "ax", "ay"))
     cx, cy = ax / a, ay / a
     if math.hypot(cx, cy) < 1e-12 * info.drum_radius:
@@ -354,72 +346,168 @@ def measure_surface(ds: Dataset, info: SpeedInfo) -> SpeedInfo:
 
 OVERLAP_COLUMNS = ("seg_l", "seg_r", "seg_d", "seg_u", "k_ld", "k_lu", "k_rd", "k_ru")
 
+# Row-level sums of the field pass (``_RAW_COLUMNS``), lab components, weights r² (m² per unit
+# thickness): w = v − Ω ẑ × x is the drum-frame velocity. Everything linear in the basis vectors
+# or in ρπ is applied to the *sums* afterwards (:func:`_sums_from_raw`), on one row per cell
+# instead of one per grain: the projections onto e_x, e_z, the mass factor ρπ and the grain area
+# π r²/d². Mathematically the same sums as SUM_COLUMNS; only round-off differs.
+_RAW_COLUMNS = (
+    "n", "r2", "r2_wx", "r2_wy", "r2_vx", "r2_vy", "r2_wx_wx", "r2_wx_wy", "r2_wy_wy",
+    "sxx", "sxy", "syx", "syy",
+)  # fmt: skip
+
+# A single Int64 group key (run, ix, iz) is about twice as fast in the polars group_by as three
+# key columns (which it row-encodes); ix, iz must then fit in ±2^20 cells and run in [0, 2^20).
+_KEY_HALF = 1 << 20
+_KEY_BITS = 21
+
+
+def _single_key_ok(info: SpeedInfo, cell: float) -> bool:
+    if not math.isfinite(info.extent_d) or not info.runs:
+        return False
+    reach = math.sqrt(2.0) * info.extent_d / cell + 2.0  # |ix|, |iz| after any rotation
+    return reach < _KEY_HALF - 1 and min(info.runs) >= 0 and max(info.runs) < _KEY_HALF
+
+
+def _overlap_columns(rows: pl.LazyFrame, cell: float, ixf: pl.Expr, izf: pl.Expr
+                     ) -> pl.LazyFrame:
+    """The eight overlap primitives (d²) of rows holding x_d, z_d, r_d, with ixf, izf the
+    (float) cell indices. Written for few elementwise passes (each costs ~3 ns a row): with
+    u = clip(h/r, 0, 1), seg = r² g(u), g(u) = acos u − u √(1 − u²), which vanishes by itself for
+    h ≥ r (u = 1); the corner is K = r² [½(g_a + g_b) + u_a u_b − π/4] where u_a² + u_b² < 1."""
+    xd, zd, rd = pl.col("x_d"), pl.col("z_d"), pl.col("r_d")
+    rows = rows.with_columns(
+        (xd - (ixf - 0.5) * cell).alias("_h_l"),
+        ((ixf + 0.5) * cell - xd).alias("_h_r"),
+        (zd - (izf - 0.5) * cell).alias("_h_d"),
+        ((izf + 0.5) * cell - zd).alias("_h_u"),
+        (rd * rd).alias("_r2d"),
+    )
+    rows = rows.with_columns((pl.col(f"_h_{s}") / rd).clip(0.0, 1.0).alias(f"_u_{s}")
+                             for s in "lrdu")
+    rows = rows.with_columns((pl.col(f"_u_{s}") * pl.col(f"_u_{s}")).alias(f"_uu_{s}")
+                             for s in "lrdu")
+    rows = rows.with_columns(
+        (pl.col(f"_u_{s}").arccos() - pl.col(f"_u_{s}") * (1.0 - pl.col(f"_uu_{s}")).sqrt())
+        .alias(f"_g_{s}")
+        for s in "lrdu"
+    )
+    r2d = pl.col("_r2d")
+    return rows.with_columns(
+        *[(r2d * pl.col(f"_g_{s}")).alias(f"seg_{s}") for s in "lrdu"],
+        *[
+            pl.when(pl.col(f"_uu_{a}") + pl.col(f"_uu_{b}") < 1.0)
+            .then(r2d * (0.5 * (pl.col(f"_g_{a}") + pl.col(f"_g_{b}"))
+                         + (pl.col(f"_u_{a}") * pl.col(f"_u_{b}") - math.pi / 4.0)))
+            .otherwise(0.0)
+            .alias(f"k_{a}{b}")
+            for a, b in ("ld", "lu", "rd", "ru")
+        ],
+    )
+
 
 def field_sums_query(lf: pl.LazyFrame, info: SpeedInfo, cell: float, *, exact: bool = True
                      ) -> pl.LazyFrame:
-    """The lazy per-(run, cell) sums of one speed (all expressions, no Python per row).
+    """The lazy per-(run, cell) *raw* sums of one speed (all expressions, no Python per row);
+    :func:`_sums_from_raw` turns its collected result into SUM_COLUMNS.
 
-    ``exact=False`` skips the overlap primitives (ν by centre binning), which costs about half
-    of the row work; the primitive columns are then filled with zeros after the collect.
+    ``exact=False`` skips the overlap primitives (ν by centre binning), which costs most of the
+    row work.
     """
     e_x, e_z = info.basis()
     d = info.mean_diameter
     om = info.omega
     r = pl.col("radius").cast(pl.Float64)
     x, y, vx, vy = pl.col("x"), pl.col("y"), pl.col("vx"), pl.col("vy")
-    x_d = ((x * float(e_x[0]) + y * float(e_x[1])) / d).alias("x_d")
-    z_d = ((x * float(e_z[0]) + y * float(e_z[1])) / d).alias("z_d")
-    # drum frame: v − Ω ẑ × x = (vx + Ω y, vy − Ω x)
-    wx, wy = vx + om * y, vy - om * x
     rows = lf.select(
         pl.col("run"),
-        x_d,
-        z_d,
+        ((x * float(e_x[0]) + y * float(e_x[1])) / d).alias("x_d"),
+        ((x * float(e_z[0]) + y * float(e_z[1])) / d).alias("z_d"),
         (r / d).alias("r_d"),
-        (r * r * (info.density * math.pi)).alias("m"),
-        (wx * float(e_x[0]) + wy * float(e_x[1])).alias("ux"),
-        (wx * float(e_z[0]) + wy * float(e_z[1])).alias("uz"),
-        (vx * float(e_x[0]) + vy * float(e_x[1])).alias("ux_lab"),
-        (vx * float(e_z[0]) + vy * float(e_z[1])).alias("uz_lab"),
-        *[
-            (
-                float(a[0]) * (pl.col("sxx") * float(b[0]) + pl.col("sxy") * float(b[1]))
-                + float(a[1]) * (pl.col("syx") * float(b[0]) + pl.col("syy") * float(b[1]))
-            ).alias(name)
-            for name, a, b in (
-                ("s_xx", e_x, e_x),
-                ("s_xz", e_x, e_z),
-                ("s_zx", e_z, e_x),
-                ("s_zz", e_z, e_z),
-            )
-        ],
+        (r * r).alias("r2"),
+        # drum frame: v − Ω ẑ × x = (vx + Ω y, vy − Ω x)
+        (vx + om * y).alias("wx"),
+        (vy - om * x).alias("wy"),
+        vx, vy, pl.col("sxx"), pl.col("sxy"), pl.col("syx"), pl.col("syy"),
     )
-    if exact:
-        rows = add_overlap_primitives(rows, cell)
-    else:
-        ixf = (pl.col("x_d") / cell + 0.5).floor()
-        izf = (pl.col("z_d") / cell + 0.5).floor()
+    ixf = (pl.col("x_d") / cell + 0.5).floor()
+    izf = (pl.col("z_d") / cell + 0.5).floor()
+    if _single_key_ok(info, cell):
+        half = float(_KEY_HALF)
+        cell_key = ((ixf + half) * float(1 << _KEY_BITS) + (izf + half)).cast(pl.Int64)
+        keys: list[str] = ["key"]
         rows = rows.with_columns(
-            ixf.cast(pl.Int32).alias("ix"),
-            izf.cast(pl.Int32).alias("iz"),
-            (pl.col("r_d") ** 2 * math.pi).alias("area"),
-        )
-    m, ux, uz = pl.col("m"), pl.col("ux"), pl.col("uz")
-    return rows.group_by("run", "ix", "iz").agg(
+            (pl.col("run").cast(pl.Int64) * (1 << (2 * _KEY_BITS)) + cell_key).alias("key"))
+    else:
+        keys = ["run", "ix", "iz"]
+        rows = rows.with_columns(ixf.cast(pl.Int32).alias("ix"), izf.cast(pl.Int32).alias("iz"))
+    if exact:
+        rows = _overlap_columns(rows, cell, ixf, izf)
+    r2, wx, wy = pl.col("r2"), pl.col("wx"), pl.col("wy")
+    rows = rows.with_columns((r2 * wx).alias("r2_wx"), (r2 * wy).alias("r2_wy"))
+    return rows.group_by(*keys).agg(
         pl.len().alias("n"),
-        m.sum().alias("m"),
-        (m * ux).sum().alias("m_ux"),
-        (m * uz).sum().alias("m_uz"),
-        (m * pl.col("ux_lab")).sum().alias("m_ux_lab"),
-        (m * pl.col("uz_lab")).sum().alias("m_uz_lab"),
-        (m * ux * ux).sum().alias("m_ux_ux"),
-        (m * ux * uz).sum().alias("m_ux_uz"),
-        (m * uz * uz).sum().alias("m_uz_uz"),
-        *[
-            pl.col(c).sum()
-            for c in ("s_xx", "s_xz", "s_zx", "s_zz", "area", *(OVERLAP_COLUMNS if exact else ()))
-        ],
+        r2.sum().alias("r2"),
+        pl.col("r2_wx").sum(),
+        pl.col("r2_wy").sum(),
+        (r2 * vx).sum().alias("r2_vx"),
+        (r2 * vy).sum().alias("r2_vy"),
+        (pl.col("r2_wx") * wx).sum().alias("r2_wx_wx"),
+        (pl.col("r2_wx") * wy).sum().alias("r2_wx_wy"),
+        (pl.col("r2_wy") * wy).sum().alias("r2_wy_wy"),
+        *[pl.col(c).sum() for c in ("sxx", "sxy", "syx", "syy")],
+        *[pl.col(c).sum() for c in (OVERLAP_COLUMNS if exact else ())],
     )
+
+
+def _sums_from_raw(raw: pl.DataFrame, info: SpeedInfo, exact: bool) -> pl.DataFrame:
+    """SUM_COLUMNS per (run, ix, iz) from the raw sums of :func:`field_sums_query` (one row per
+    cell: projections on e_x, e_z, the factor ρπ of the mass, π r²/d² of the area)."""
+    if "key" in raw.columns:
+        half, bits = _KEY_HALF, _KEY_BITS
+        key = pl.col("key")
+        raw = raw.with_columns(
+            (key // (1 << (2 * bits))).alias("run"),
+            ((key // (1 << bits)) % (1 << bits) - half).cast(pl.Int32).alias("ix"),
+            (key % (1 << bits) - half).cast(pl.Int32).alias("iz"),
+        )
+    e_x, e_z = info.basis()
+    (ax, ay), (bx, by) = (float(v) for v in e_x), (float(v) for v in e_z)
+    rho_pi = info.density * math.pi
+    c = {k: pl.col(k) for k in _RAW_COLUMNS}
+
+    def vec(u: tuple[float, float], px: str, py: str) -> pl.Expr:
+        return rho_pi * (u[0] * c[px] + u[1] * c[py])
+
+    def flux(u: tuple[float, float], v: tuple[float, float]) -> pl.Expr:
+        return rho_pi * (u[0] * v[0] * c["r2_wx_wx"] + (u[0] * v[1] + u[1] * v[0]) * c["r2_wx_wy"]
+                         + u[1] * v[1] * c["r2_wy_wy"])
+
+    def moment(u: tuple[float, float], v: tuple[float, float]) -> pl.Expr:
+        return (u[0] * (c["sxx"] * v[0] + c["sxy"] * v[1])
+                + u[1] * (c["syx"] * v[0] + c["syy"] * v[1]))
+
+    ex, ez = (ax, ay), (bx, by)
+    d = info.mean_diameter
+    out = raw.select(
+        "run", "ix", "iz",
+        c["n"],
+        (rho_pi * c["r2"]).alias("m"),
+        vec(ex, "r2_wx", "r2_wy").alias("m_ux"),
+        vec(ez, "r2_wx", "r2_wy").alias("m_uz"),
+        vec(ex, "r2_vx", "r2_vy").alias("m_ux_lab"),
+        vec(ez, "r2_vx", "r2_vy").alias("m_uz_lab"),
+        flux(ex, ex).alias("m_ux_ux"),
+        flux(ex, ez).alias("m_ux_uz"),
+        flux(ez, ez).alias("m_uz_uz"),
+        moment(ex, ex).alias("s_xx"),
+        moment(ex, ez).alias("s_xz"),
+        moment(ez, ex).alias("s_zx"),
+        moment(ez, ez).alias("s_zz"),
+        (c["r2"] * (math.pi / (d * d))).alias("area"),
+        *[pl.col(k) if exact else pl.lit(0.0).alias(k) for k in OVERLAP_COLUMNS],
+    )
+    return out
 
 
 @dataclass
@@ -478,9 +566,8 @@ def accumulate(
             progress(f"rpm={rpm_label(rpm)}: fields")
         lf = ds.scan("grains", rpm)
         assert lf is not None
-        part = _collect(field_sums_query(lf, info, cell, exact=exact))
-        if not exact:
-            part = part.with_columns(pl.lit(0.0).alias(c) for c in OVERLAP_COLUMNS)
+        part = _sums_from_raw(_collect(field_sums_query(lf, info, cell, exact=exact)), info,
+                              exact)
         rows += int(part["n"].sum())
         tables.append(part.with_columns(pl.lit(rpm, pl.Float64).alias("rpm")))
         speeds[rpm] = info

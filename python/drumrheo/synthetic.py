@@ -192,15 +192,17 @@ def _with_meta(table: pa.Table, meta: dict[str, Any]) -> pa.Table:
     return table.replace_schema_metadata({METADATA_KEY: json.dumps(meta)})
 
 
-def write_parts(directory: Path, table: pa.Table, parts: int, compression: str = "zstd") -> None:
-    """Write ``table`` as part-0.parquet … part-<parts-1>.parquet (via a .tmp name, then rename)."""
+def write_parts(directory: Path, table: pa.Table, parts: int, compression: str = "zstd",
+                **options: Any) -> None:
+    """Write ``table`` as part-0.parquet … part-<parts-1>.parquet (via a .tmp name, then rename);
+    ``options`` go to :func:`pyarrow.parquet.write_table` (encodings, row-group size, …)."""
     directory.mkdir(parents=True, exist_ok=True)
     n = table.num_rows
     bounds = np.linspace(0, n, parts + 1).astype(int)
     for k in range(parts):
         tmp = directory / f"part-{k}.parquet.tmp"
         pq.write_table(table.slice(bounds[k], bounds[k + 1] - bounds[k]), tmp,
-                       compression=compression)
+                       compression=compression, **options)
         tmp.rename(directory / f"part-{k}.parquet")
 
 
@@ -219,15 +221,18 @@ def write_run(
     seed: int = 0,
     omega: float | None = None,
     compression: str = "zstd",
+    parquet_options: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Write one run: grains (and stats) parts with metadata, then the manifest (last)."""
+    """Write one run: grains (and stats) parts with metadata, then the manifest (last).
+    ``parquet_options`` (encodings, row-group size, …) apply to the grain files."""
     root = Path(root)
     meta = run_metadata(drum, rpm, run, n_frames, seed, omega)
     period = 60.0 / abs(rpm) if rpm else 1.0
     dt_frame = period / n_frames
     table = frames if isinstance(frames, pa.Table) else grains_table(frames, dt_frame)
     tail = Path(f"rpm={rpm_label(rpm)}") / f"run={run}"
-    write_parts(root / "grains" / tail, _with_meta(table, meta), parts, compression)
+    write_parts(root / "grains" / tail, _with_meta(table, meta), parts, compression,
+                **dict(parquet_options or {}))
     if stats:
         write_parts(root / "stats" / tail, _with_meta(stats_table(n_frames, dt_frame), meta), 1)
     if manifest:
