@@ -26,8 +26,6 @@ from drumrheo.config import config_to_toml, load_config, run_seed
 from drumrheo.dataset import open_dataset
 from drumrheo.simulate import simulate
 
-pytest.importorskip("drumrheo.runner")
-
 pytestmark = pytest.mark.timeout(300)
 
 SPEEDS = (60.0, 120.0)
@@ -220,6 +218,9 @@ def test_bad_scheduler_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture
     assert "scheduler" in err and "\n" not in err
 
 
+# A 40-disk drum has no creeping layer to fit, so figure 1's creep panel has no labelled line
+# and matplotlib warns about its empty legend (figures.py; harmless, the figure is drawn).
+@pytest.mark.filterwarnings("ignore:No artists with labels found to put in legend:UserWarning")
 def test_reproduce_tiny_campaign(tmp_path: Path, dask_cluster: dict[str, Any]) -> None:
     from drumrheo.campaign import reproduce
 
@@ -233,6 +234,8 @@ def test_reproduce_tiny_campaign(tmp_path: Path, dask_cluster: dict[str, Any]) -
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(not os.environ.get("DRUMRHEO_SLOW"),
+                    reason="minutes of CPU: set DRUMRHEO_SLOW=1 (benchmarks/reproduce.py times it)")
 def test_reproduce_quick_preset(tmp_path: Path) -> None:
     """The README's main job, end to end (minutes: excluded from the default run)."""
     out = tmp_path / "quick"

@@ -23,16 +23,17 @@ the same way. Rerunning resumes: a task whose manifest says complete returns at 
 
 from __future__ import annotations
 
-import json
+import contextlib
 import logging
 import math
 import os
+import signal
 import sys
 import threading
 import time
 import traceback
 import uuid
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,6 +45,10 @@ RunFn = Callable[..., Mapping[str, Any]]
 
 #: Seconds between two progress events of one run (the last one is always sent).
 PROGRESS_INTERVAL_S = 0.5
+#: Seconds between two looks of a run at the campaign's stop flag.
+STOP_POLL_S = 2.0
+#: Seconds the client waits, after Ctrl-C, for running runs to stop cleanly.
+STOP_GRACE_S = 20.0
 #: Seconds the client waits for a remote scheduler to answer.
 CONNECT_TIMEOUT_S = 30
 
@@ -114,17 +119,14 @@ class SimulationSummary:
 # --- what runs on a worker --------------------------------------------------------------------
 
 
-def _manifest_path(out: Path, rpm: float, run: int) -> Path:
-    return out / "runs" / f"rpm={rpm:g}" / f"run={run}.json"
-
-
 def _complete_manifest(out: Path, rpm: float, run: int) -> dict[str, Any] | None:
-    path = _manifest_path(out, rpm, run)
+    from drumrheo.runner import manifest_path, read_manifest
+
     try:
-        body = json.loads(path.read_text())
-    except (OSError, ValueError):
+        body = read_manifest(manifest_path(out, rpm, run))
+    except DrumrheoError:  # damaged: let the run itself decide (and say so)
         return None
-    return body if isinstance(body, dict) and body.get("complete") is True else None
+    return body if body is not None and body.get("complete") is True else None
 
 
 def _plain(value: Any) -> Any:
@@ -143,26 +145,48 @@ def _plain(value: Any) -> Any:
         return str(value)
 
 
-def _publisher(topic: str | None, key: str) -> Callable[..., None] | None:
-    """A progress callback that logs throttled events under ``topic`` from this worker."""
-    if topic is None:
+def _publisher(
+    topic: str | None, key: str, stop_event: str | None
+) -> Callable[..., str | None] | None:
+    """The progress callback of one run on this worker: logs throttled events under ``topic``
+    and answers ``"stop"`` (run_one's clean stop) once the client has set ``stop_event``."""
+    if topic is None and stop_event is None:
         return None
-    from distributed import get_worker
+    from distributed import Event, get_worker
 
     try:
         worker = get_worker()
-    except ValueError:  # not on a worker (called directly): no display to feed
+    except ValueError:  # not on a worker (called directly): nothing to feed, nobody to stop us
         return None
-    last = [0.0]
+    last = [0.0, time.monotonic()]
+    stop: list[Any] = []
 
-    def publish(info: dict[str, Any], force: bool = False) -> None:
+    def publish(info: dict[str, Any], force: bool = False) -> str | None:
         now = time.monotonic()
-        if not force and now - last[0] < PROGRESS_INTERVAL_S:
-            return
-        last[0] = now
-        worker.log_event(topic, {"key": key, **_plain(dict(info))})
+        if topic is not None and (force or now - last[0] >= PROGRESS_INTERVAL_S):
+            last[0] = now
+            worker.log_event(topic, {"key": key, **_plain(dict(info))})
+        if stop_event is not None and now - last[1] >= STOP_POLL_S:
+            last[1] = now
+            try:
+                if not stop:
+                    stop.append(Event(stop_event))
+                if stop[0].is_set():
+                    return "stop"
+            except Exception:  # the scheduler is going away: the run goes on, or is killed
+                pass
+        return None
 
     return publish
+
+
+def _stopped(stop_event: str) -> bool:
+    from distributed import Event
+
+    try:
+        return bool(Event(stop_event).is_set())
+    except Exception:  # no scheduler to ask (called directly): not stopped
+        return False
 
 
 def run_task(
@@ -176,6 +200,7 @@ def run_task(
     contacts: bool,
     overwrite: bool,
     topic: str | None = None,
+    stop_event: str | None = None,
 ) -> dict[str, Any]:
     """One (rpm, run) on whichever worker got it; returns a plain dict, never raises.
 
@@ -187,7 +212,7 @@ def run_task(
     root = Path(out)
     key = f"{rpm:g}/{run}"
     where = f"{socket.gethostname()}:{os.getpid()}"
-    publish = _publisher(topic, key)
+    publish = _publisher(topic, key, stop_event)
     t0 = time.perf_counter()
     result: dict[str, Any] = {"rpm": rpm, "run": run, "seed": seed, "worker": where}
     if not overwrite:
@@ -196,6 +221,8 @@ def run_task(
             if publish:
                 publish({"phase": "skipped"}, True)
             return {**result, "status": "skipped", "manifest": manifest}
+    if stop_event is not None and _stopped(stop_event):
+        return {**result, "status": "cancelled", "error": "not started (stopped)"}
     try:
         manifest = dict(
             run_fn(config, root, rpm, run, seed=seed, threads=threads, contacts=contacts,
@@ -213,10 +240,15 @@ def run_task(
             "traceback": traceback.format_exc(),
             "wall_s": time.perf_counter() - t0,
         }
+    wall = time.perf_counter() - t0
+    if manifest.get("complete") is not True:  # stopped cleanly on the client's request
+        if publish:
+            publish({"phase": "cancelled"}, True)
+        return {**result, "status": "cancelled", "error": "stopped (checkpoint kept)",
+                "wall_s": wall}
     if publish:
         publish({"phase": "done"}, True)
-    return {**result, "status": "done", "manifest": _plain(manifest),
-            "wall_s": time.perf_counter() - t0}
+    return {**result, "status": "done", "manifest": _plain(manifest), "wall_s": wall}
 
 
 # --- the client ---------------------------------------------------------------------------------
@@ -248,6 +280,18 @@ def _security(
     return None
 
 
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    if threading.current_thread() is not threading.main_thread():
+        yield  # only the main thread may touch signal handlers; nothing to protect then
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def _connect(
     scheduler: str | Path | None, workers: int | None, threads: int, security: Any
 ) -> tuple[Any, Any, str]:
@@ -260,18 +304,22 @@ def _connect(
             raise ConfigError(f"workers = {n}: allowed >= 1")
         # Loopback only, scheduler and dashboard both: whoever reaches a Dask scheduler can run
         # arbitrary code as this user. Port 0: the OS picks a free one (no clash with others).
-        cluster = LocalCluster(
-            n_workers=n,
-            threads_per_worker=1,
-            processes=True,
-            host="127.0.0.1",
-            scheduler_port=0,
-            dashboard_address="127.0.0.1:0",
-            security=security,
-            # Runs report their own errors; Dask's warnings (e.g. on Ctrl-C, a worker killed
-            # mid-run) would only bury them.
-            silence_logs=logging.ERROR,
-        )
+        # The worker processes inherit an ignored SIGINT (Python keeps SIG_IGN across exec), so
+        # a Ctrl-C at the terminal reaches only this process, which then asks the runs to stop
+        # cleanly instead of having the workers die mid-step with nothing checkpointed.
+        with _sigint_ignored():
+            cluster = LocalCluster(
+                n_workers=n,
+                threads_per_worker=1,
+                processes=True,
+                host="127.0.0.1",
+                scheduler_port=0,
+                dashboard_address="127.0.0.1:0",
+                security=security,
+                # Runs report their own errors; Dask's warnings (e.g. on Ctrl-C, a worker killed
+                # mid-run) would only bury them.
+                silence_logs=logging.ERROR,
+            )
         try:
             client = Client(cluster, security=security)
         except BaseException:
@@ -475,7 +523,9 @@ def simulate(
     sec = _security(security, tls_ca_file, tls_cert, tls_key)
     client, cluster, where = _connect(scheduler, workers, threads, sec)
     bar = _Progress(keys, estimates, progress)
-    topic = f"drumrheo-progress-{uuid.uuid4().hex}"
+    campaign = uuid.uuid4().hex
+    topic = f"drumrheo-progress-{campaign}"
+    stop_event = f"drumrheo-stop-{campaign}"
     results: dict[str, RunResult] = {}
     futures: dict[str, Any] = {}
     try:
@@ -484,7 +534,7 @@ def simulate(
         for key, (r, k, s) in zip(keys, tasks, strict=True):
             futures[key] = client.submit(
                 run_task, run_fn, config, str(root), r, k, s, threads, contacts, overwrite,
-                topic if progress else None,
+                topic if progress else None, stop_event,
                 key=f"drumrheo-run-{r:g}-{k}-{uuid.uuid4().hex[:8]}", pure=False, retries=0,
             )
         pending = dict(futures)
@@ -498,7 +548,7 @@ def simulate(
             if pending:
                 time.sleep(0.25)
     except KeyboardInterrupt:
-        client.cancel(list(futures.values()), force=True)
+        _stop_runs(client, futures, stop_event, bar)
         raise
     finally:
         bar.close()
@@ -510,6 +560,28 @@ def simulate(
         _close(client, cluster)
     ordered = [results[key] for key in keys]
     return SimulationSummary(root, ordered, time.perf_counter() - t0, where, config)
+
+
+def _stop_runs(client: Any, futures: dict[str, Any], stop_event: str, bar: _Progress) -> None:
+    """After Ctrl-C: raise the campaign's stop flag, so that running runs stop cleanly at their
+    next look (keeping a checkpoint) and queued ones return as soon as they start; wait a little
+    for that, then cancel whatever is left. A second Ctrl-C skips the wait."""
+    from distributed import Event
+
+    try:
+        Event(stop_event, client=client).set()
+        if bar.bar is not None:
+            bar.bar.write("drumrheo: stopping the runs (Ctrl-C again to abandon them)",
+                          file=sys.stderr)
+        deadline = time.monotonic() + STOP_GRACE_S
+        while time.monotonic() < deadline and not all(f.done() for f in futures.values()):
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+    except Exception:  # the cluster is gone already: nothing left to stop
+        pass
+    finally:
+        client.cancel([f for f in futures.values() if not f.done()], force=True)
 
 
 def _collect(fut: Any, task: tuple[float, int, int]) -> RunResult:
