@@ -369,11 +369,13 @@ pub struct FilesSummary {
 #[derive(Debug, Clone, PartialEq)]
 pub enum RunOutcome {
     Completed(Box<RunSummary>),
-    /// Stopped by the progress callback: partial files removed, the checkpoint kept.
+    /// Stopped by the progress callback: partial files removed, the checkpoint kept. The
+    /// summary covers the run so far (benchmarks time shortened runs with it).
     Interrupted {
         phase: Phase,
         step: u64,
         frames: u32,
+        summary: Box<RunSummary>,
     },
 }
 
@@ -1094,6 +1096,7 @@ pub fn run(
         phase: runner.pos.phase,
         step: runner.world.step_count(),
         frames: runner.pos.frames,
+        summary: Box::new(runner.summary(false)),
     })
 }
 

@@ -384,10 +384,16 @@ fn run_protocol<'py>(
             phase,
             step,
             frames,
-        } => serde_json::json!({
-            "rpm": rpm, "run": run, "seed": seed, "complete": false, "interrupted": true,
-            "phase": phase.as_str(), "step": step, "frames": frames,
-        }),
+            summary,
+        } => {
+            let mut v = serde_json::to_value(&*summary).expect("a summary always serialises");
+            v["complete"] = false.into();
+            v["interrupted"] = true.into();
+            v["phase"] = phase.as_str().into();
+            v["step"] = step.into();
+            v["frames"] = frames.into();
+            v
+        }
     };
     py.import("json")?
         .call_method1("loads", (json.to_string(),))

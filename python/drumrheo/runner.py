@@ -201,8 +201,10 @@ def run_one(
 ) -> dict[str, Any]:
     """Run one (rpm, run) of the protocol into the dataset ``out``; return its manifest.
 
-    A run whose manifest says complete is skipped (its manifest is returned) unless
-    ``overwrite``; a run with a checkpoint resumes from it. ``seed`` is the run's own seed
+    A run whose manifest says complete is skipped (its manifest is returned, whatever its
+    ``contacts`` setting was) unless ``overwrite``; a run with a checkpoint resumes from it (the
+    checkpoint must be of the same config, seed and ``contacts`` setting; ``threads`` may
+    differ, results do not depend on it). ``seed`` is the run's own seed
     (`drumrheo.config.run_seed` of the campaign's base seed). ``progress(report)`` is called a
     few times a second with ``rpm, run, phase, step, total_steps, frames, n_frames``; returning
     ``"stop"`` stops the run cleanly: partial files removed, checkpoint kept, and a dict with
