@@ -12,15 +12,15 @@ each speed, and extrapolates to one run per speed (settle + 1 transient turn + 1
 and to the campaign (speeds × runs), in core-hours and in wall hours on a given worker count. A
 full paper run is hours of CPU, so this samples the steady flow rather than timing whole runs;
 recording adds a frame every 25–150 steps, small next to the NLGS sweeps (see the quick run's
-per-run times against its step counts). ``--state`` restores a settled state instead of settling
-(e.g. benchmarks/out/*.state written by the engine benchmark) to skip the settling measurement.
+per-run times against its step counts). ``--state`` samples the flow from a saved flowing state
+(e.g. benchmarks/out/engine-paperdt1e-3-spinup2.state, the paper drum after 2 s at 6 rpm, written
+by the engine benchmark) instead of from the packing at rest, whose flow is not yet steady.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import shutil
 import subprocess
@@ -77,17 +77,18 @@ def paper(steps: int, speeds: list[float], state: Path | None, workers: int) -> 
     dt = float(config["solver"]["dt"])
     protocol = config["protocol"]
     runs = int(protocol["runs"])
+    sim = Simulation(config, seed=1)
+    t0 = time.perf_counter()
+    info = sim.settle()
+    settle_wall, settle_steps = time.perf_counter() - t0, int(info["steps"])
+    print(f"settle: {settle_steps} steps ({settle_steps * dt:.2f} s simulated) in "
+          f"{settle_wall:.0f} s wall", flush=True)
     if state is not None:
+        # sample the flow from a state that is already flowing (the settled packing at rest
+        # needs a good part of a turn before its surface flow, and its cost, are steady)
         sim = Simulation.restore(state.read_bytes(), config)
-        settle_wall, settle_steps = float("nan"), 0
-        print(f"restored {state} ({sim.n_grains} disks, t = {sim.time:.3f} s)", flush=True)
-    else:
-        sim = Simulation(config, seed=1)
-        t0 = time.perf_counter()
-        info = sim.settle()
-        settle_wall, settle_steps = time.perf_counter() - t0, int(info["steps"])
-        print(f"settle: {settle_steps} steps ({settle_steps * dt:.2f} s simulated) in "
-              f"{settle_wall:.0f} s wall", flush=True)
+        print(f"flow sampled from {state} ({sim.n_grains} disks, t = {sim.time:.3f} s)",
+              flush=True)
     snapshot = sim.save()
     per_speed = {}
     campaign_core_s = 0.0
@@ -102,7 +103,7 @@ def paper(steps: int, speeds: list[float], state: Path | None, workers: int) -> 
         turn_s = 60.0 / abs(rpm)
         sim_s = (float(protocol["transient_turns"]) + 1.0) * turn_s
         steps_frame = steps_per_frame(config, rpm)
-        run_core_s = wall_per_sim_s * sim_s + (settle_wall if math.isfinite(settle_wall) else 0)
+        run_core_s = wall_per_sim_s * sim_s + settle_wall
         campaign_core_s += run_core_s * runs
         per_speed[f"{rpm:g}"] = {
             "wall_s_per_simulated_s": wall_per_sim_s,

@@ -7,6 +7,7 @@ turn, so each run is well under a second of engine time and the Dask start-up do
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -71,43 +72,49 @@ def _stop(proc: subprocess.Popen[bytes]) -> None:
             proc.wait(timeout=10)
 
 
-@pytest.fixture(scope="module")
-def dask_cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
-    """Scheduler and workers as separate processes, on loopback, ports chosen by the OS."""
-    root = tmp_path_factory.mktemp("cluster")
+@contextlib.contextmanager
+def real_cluster(root: Path, *extra: str) -> Iterator[dict[str, Any]]:
+    """`dask scheduler` and two `dask worker` processes on 127.0.0.1, ports chosen by the OS;
+    ``extra`` options (e.g. TLS) go to all three. Killed on exit, whatever happened."""
     sched_file = root / "scheduler.json"
-    log = (root / "dask.log").open("wb")
     env = {**os.environ, "PYTHONWARNINGS": "ignore"}  # their logs, not our test's warnings
-    common = ["--dashboard-address", "127.0.0.1:0"]
-    procs = [subprocess.Popen(
-        [sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port", "0",
-         "--scheduler-file", str(sched_file), *common],
-        stdout=log, stderr=subprocess.STDOUT, env=env, cwd=root,
-    )]
-    try:
-        deadline = time.monotonic() + 60
-        while not sched_file.exists() or not sched_file.read_text().strip():
-            assert procs[0].poll() is None, "dask scheduler exited"
-            assert time.monotonic() < deadline, "dask scheduler did not start"
-            time.sleep(0.1)
-        address = json.loads(sched_file.read_text())["address"]
-        assert address.startswith("tcp://127.0.0.1:")
-        for _ in range(2):
+    common = ["--dashboard-address", "127.0.0.1:0", *extra]
+    procs: list[subprocess.Popen[bytes]] = []
+    with (root / "dask.log").open("wb") as log:
+        try:
             procs.append(subprocess.Popen(
-                [sys.executable, "-m", "dask", "worker", address, "--nthreads", "1",
-                 "--nworkers", "1", "--host", "127.0.0.1", *common],
+                [sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port",
+                 "0", "--scheduler-file", str(sched_file), *common],
                 stdout=log, stderr=subprocess.STDOUT, env=env, cwd=root,
             ))
+            deadline = time.monotonic() + 60
+            while not sched_file.exists() or not sched_file.read_text().strip():
+                assert procs[0].poll() is None, "dask scheduler exited"
+                assert time.monotonic() < deadline, "dask scheduler did not start"
+                time.sleep(0.1)
+            address = json.loads(sched_file.read_text())["address"]
+            assert address.split("://")[1].startswith("127.0.0.1:")
+            for _ in range(2):
+                procs.append(subprocess.Popen(
+                    [sys.executable, "-m", "dask", "worker", address, "--nthreads", "1",
+                     "--nworkers", "1", "--host", "127.0.0.1", *common],
+                    stdout=log, stderr=subprocess.STDOUT, env=env, cwd=root,
+                ))
+            yield {"address": address, "file": sched_file}
+        finally:
+            for proc in reversed(procs):
+                _stop(proc)
+
+
+@pytest.fixture(scope="module")
+def dask_cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
+    with real_cluster(tmp_path_factory.mktemp("cluster")) as info:
         from distributed import Client
 
-        with Client(address, timeout=30) as client:
+        with Client(info["address"], timeout=30) as client:
             client.wait_for_workers(2, timeout=60)
-            pids = set(client.run(os.getpid).values())
-        yield {"address": address, "file": sched_file, "worker_pids": pids}
-    finally:
-        for proc in reversed(procs):
-            _stop(proc)
-        log.close()
+            info["worker_pids"] = set(client.run(os.getpid).values())
+        yield info
 
 
 # --- the campaigns --------------------------------------------------------------------------
@@ -242,3 +249,61 @@ def test_reproduce_quick_preset(tmp_path: Path) -> None:
     assert main(["reproduce", "--preset", "quick", "--out", str(out), "--no-progress"]) == 0
     html = (out / "results" / "report.html").read_text()
     assert html.count('<img alt="fig') == 6
+
+
+def test_local_cluster_listens_on_loopback_only() -> None:
+    """Whoever reaches a Dask scheduler runs code as us: nothing of the default cluster may
+    listen beyond 127.0.0.1 (scheduler, dashboard if bokeh is installed, workers, nannies)."""
+    import psutil
+
+    from drumrheo.simulate import _close, _connect
+
+    client, cluster, _ = _connect(None, 2, 1, None)
+    try:
+        client.wait_for_workers(2, timeout=60)
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        assert all(a.startswith("tcp://127.0.0.1:") for a in client.scheduler_info()["workers"])
+        me = psutil.Process()
+        listening = [
+            c.laddr for p in (me, *me.children(recursive=True))
+            for c in p.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN
+        ]
+        assert len(listening) >= 3  # scheduler and two workers at least
+        assert {addr.ip for addr in listening} == {"127.0.0.1"}
+    finally:
+        _close(client, cluster)
+
+
+def test_tls_scheduler(tmp_path: Path) -> None:
+    """A `tls://` scheduler with certificates: reached with the certificate options, refused
+    in one line without them."""
+    from distributed.security import Security
+
+    from drumrheo import simulate as sim_mod
+    from drumrheo.errors import DrumrheoError
+
+    temp = Security.temporary()  # one self-signed certificate and key, PEM text
+    ca, cert, key = tmp_path / "ca.pem", tmp_path / "cert.pem", tmp_path / "key.pem"
+    ca.write_text(temp.tls_ca_file)
+    cert.write_text(temp.tls_scheduler_cert)
+    key.write_text(temp.tls_scheduler_key)
+    tls = ["--tls-ca-file", str(ca), "--tls-cert", str(cert), "--tls-key", str(key)]
+    root = tmp_path / "cluster"
+    root.mkdir()
+    with real_cluster(root, "--protocol", "tls", *tls) as info:
+        assert info["address"].startswith("tls://127.0.0.1:")
+        config = tiny_config()
+        config["drum"]["rpm"] = [120.0]
+        config["protocol"]["runs"] = 1
+        summary = simulate(config, tmp_path / "ds", scheduler=info["address"], progress=False,
+                           tls_ca_file=str(ca), tls_cert=str(cert), tls_key=str(key))
+        assert summary.ok, summary.describe()
+        assert summary.address.startswith("tls://")
+        old = sim_mod.CONNECT_TIMEOUT_S
+        sim_mod.CONNECT_TIMEOUT_S = 5
+        try:
+            with pytest.raises(DrumrheoError, match=r"^scheduler tls://.*cannot connect") as err:
+                simulate(config, tmp_path / "ds", scheduler=info["address"], progress=False)
+        finally:
+            sim_mod.CONNECT_TIMEOUT_S = old
+        assert "\n" not in str(err.value)

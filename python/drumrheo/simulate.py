@@ -85,6 +85,8 @@ class SimulationSummary:
     results: list[RunResult]
     wall_s: float
     cluster: str
+    #: The scheduler's address as this client reached it (tcp://… or tls://…).
+    address: str = ""
     config: dict[str, Any] = field(repr=False, default_factory=dict)
 
     @property
@@ -348,7 +350,7 @@ def _connect(
         what = f"the Dask cluster of {path}"
     try:
         client = Client(**kwargs)
-    except (OSError, TimeoutError) as err:
+    except Exception as err:  # refused, timed out, TLS mismatch (a TypeError in Dask): one line
         raise DrumrheoError(
             f"scheduler {text}: cannot connect: {' '.join(str(err).split())}"
         ) from None
@@ -522,6 +524,7 @@ def simulate(
                                                                             strict=True)}
     sec = _security(security, tls_ca_file, tls_cert, tls_key)
     client, cluster, where = _connect(scheduler, workers, threads, sec)
+    address = str(client.scheduler.address)
     bar = _Progress(keys, estimates, progress)
     campaign = uuid.uuid4().hex
     topic = f"drumrheo-progress-{campaign}"
@@ -536,6 +539,9 @@ def simulate(
                 run_task, run_fn, config, str(root), r, k, s, threads, contacts, overwrite,
                 topic if progress else None, stop_event,
                 key=f"drumrheo-run-{r:g}-{k}-{uuid.uuid4().hex[:8]}", pure=False, retries=0,
+                # longest first (the slow speeds), so that no long run starts last and the
+                # campaign's makespan stays near total work / workers
+                priority=round(estimates[key]),
             )
         pending = dict(futures)
         while pending:
@@ -559,7 +565,7 @@ def simulate(
                 pass
         _close(client, cluster)
     ordered = [results[key] for key in keys]
-    return SimulationSummary(root, ordered, time.perf_counter() - t0, where, config)
+    return SimulationSummary(root, ordered, time.perf_counter() - t0, where, address, config)
 
 
 def _stop_runs(client: Any, futures: dict[str, Any], stop_event: str, bar: _Progress) -> None:
