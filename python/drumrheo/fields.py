@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from drumrheo.dataset import Dataset, open_dataset, rpm_label
+from drumrheo.dataset import HIVE_SCHEMA, Dataset, open_dataset, rpm_label
 from drumrheo.errors import DatasetError
 
 # Per-(run, cell) sums of the field pass, in this order. Lengths in d, areas in d², masses kg/m,
@@ -233,28 +233,43 @@ def _speed_info(ds: Dataset, rpm: float) -> SpeedInfo:
 
 
 def _surface_pass(ds: Dataset, info: SpeedInfo) -> tuple[pl.DataFrame, pl.DataFrame]:
+    """(frames per run, lab grid of side d: grain area, first moments and largest radius per
+    cell). The lab grid is grouped on one Int64 key (jx·2³² + jy + 2³¹, exact for any Int32
+    pair), which polars hashes much faster than two key columns, and carries the radius maximum
+    so that the radius column is decoded once."""
     d = info.mean_diameter
     lf = ds.scan("grains", info.rpm)
     assert lf is not None
     r = pl.col("radius").cast(pl.Float64)
-    base = lf.select((r * r).alias("r2"), pl.col("x"), pl.col("y"))
-    per_run = lf.group_by("run").agg(
-        pl.col("frame").n_unique().alias("frames"),
-        (pl.col("radius").max().cast(pl.Float64) / d).alias("r_max_d"),
-    )
+    per_run = lf.group_by("run").agg(pl.col("frame").n_unique().alias("frames"))
+    jx = (pl.col("x") / d + 0.5).floor().cast(pl.Int32).cast(pl.Int64)
+    jy = (pl.col("y") / d + 0.5).floor().cast(pl.Int32).cast(pl.Int64)
     lab_grid = (
-        base.with_columns(
-            (pl.col("x") / d + 0.5).floor().cast(pl.Int32).alias("jx"),
-            (pl.col("y") / d + 0.5).floor().cast(pl.Int32).alias("jy"),
+        lf.select(
+            (jx * (1 << 32) + (jy + (1 << 31))).alias("key"),
+            (r * r).alias("r2"),
+            pl.col("x"),
+            pl.col("y"),
+            pl.col("radius"),
         )
-        .group_by("jx", "jy")
+        .group_by("key")
         .agg(
-            (pl.col("r2") * (math.pi / (d * d))).sum().alias("area_d2"),
+            pl.col("r2").sum().alias("r2"),
             (pl.col("r2") * pl.col("x")).sum().alias("ax"),
             (pl.col("r2") * pl.col("y")).sum().alias("ay"),
+            pl.col("radius").max().cast(pl.Float64).alias("r_max"),
         )
     )
     frames, grid = _collect_all([per_run, lab_grid])
+    key = pl.col("key")
+    grid = grid.select(
+        (key // (1 << 32)).cast(pl.Int32).alias("jx"),
+        (key % (1 << 32) - (1 << 31)).cast(pl.Int32).alias("jy"),
+        (pl.col("r2") * (math.pi / (d * d))).alias("area_d2"),
+        "ax",
+        "ay",
+        (pl.col("r_max") / d).alias("r_max_d"),
+    )
     return frames, grid
 
 
@@ -320,7 +335,7 @@ def measure_surface(ds: Dataset, info: SpeedInfo) -> SpeedInfo:
     info.frames_per_run = {
         int(run): int(n) for run, n in frames.sort("run").select("run", "frames").iter_rows()
     }
-    info.max_radius_d = float(frames["r_max_d"].max())  # type: ignore[arg-type]
+    info.max_radius_d = float(grid["r_max_d"].max())  # type: ignore[arg-type]
     # lab cells of side d centred on multiples of d: |x|/d < |j| + 1/2
     jmax = max(grid["jx"].abs().max(), grid["jy"].abs().max())  # type: ignore[type-var]
     info.extent_d = float(jmax) + 1.0  # type: ignore[arg-type]
@@ -564,10 +579,18 @@ def accumulate(
             )
         if progress is not None:
             progress(f"rpm={rpm_label(rpm)}: fields")
-        lf = ds.scan("grains", rpm)
-        assert lf is not None
-        part = _sums_from_raw(_collect(field_sums_query(lf, info, cell, exact=exact)), info,
-                              exact)
+        # one streamed query per run: the group_by's tables then hold one run's cells
+        # (~1.5k for the paper drum instead of 20 × that), which keeps them in cache (−7 % CPU
+        # a row at 15 runs); memory still grows with cells only
+        files = ds.files("grains", rpm)
+        raws = []
+        for run in info.runs:
+            mine = [str(f) for f in files if int(f.parent.name.split("=", 1)[1]) == run]
+            if not mine:
+                continue
+            lf = pl.scan_parquet(mine, hive_partitioning=True, hive_schema=HIVE_SCHEMA)
+            raws.append(_collect(field_sums_query(lf, info, cell, exact=exact)))
+        part = _sums_from_raw(pl.concat(raws), info, exact)
         rows += int(part["n"].sum())
         tables.append(part.with_columns(pl.lit(rpm, pl.Float64).alias("rpm")))
         speeds[rpm] = info
