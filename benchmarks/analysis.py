@@ -101,11 +101,14 @@ def measure_polars(root: str, binning: str) -> dict:
     from drumrheo.fields import grain_scale_fields
 
     t = time.perf_counter()
+    cpu = time.process_time()
     res = grain_scale_fields(root, nu_binning=binning)
     dt = time.perf_counter() - t
+    cpu = time.process_time() - cpu  # all threads: robust to other jobs on a shared machine
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # MB (Linux: kB)
     return {"rows": res.sums.rows, "seconds": dt, "rows_per_s": res.sums.rows / dt,
-            "peak_rss_mb": rss, "cells": res.fields.height}
+            "cpu_ns_per_row": cpu / res.sums.rows * 1e9, "peak_rss_mb": rss,
+            "cells": res.fields.height, "load": os.getloadavg()[0]}
 
 
 def measure_pandas(root: str, runs: int, exact: bool) -> dict:
@@ -208,8 +211,10 @@ def main() -> None:
             r = _child(["polars", str(root), binning])
             results[(name, binning)] = r
             print(f"polars {name:5s} nu={binning:6s}: {r['rows'] / 1e6:6.1f} M rows in "
-                  f"{r['seconds']:6.2f} s = {r['rows_per_s'] / 1e6:5.2f} M rows/s, "
-                  f"peak RSS {r['peak_rss_mb']:6.0f} MB, {r['cells']} cells", flush=True)
+                  f"{r['seconds']:6.2f} s = {r['rows_per_s'] / 1e6:5.2f} M rows/s "
+                  f"({r['cpu_ns_per_row']:.0f} ns CPU a row), peak RSS "
+                  f"{r['peak_rss_mb']:6.0f} MB, {r['cells']} cells, load {r['load']:.1f}",
+                  flush=True)
     for binning in ("exact", "centre"):
         p = _child(["pandas", str(small), "1", binning])
         ref = results[("small", binning)]
