@@ -321,6 +321,9 @@ struct Position {
     contacts: TableTotals,
     stats: TableTotals,
     timings: Timings,
+    /// The files' `drumrheo` metadata, fixed when the run started so that a resumed run writes
+    /// the same bytes as an uninterrupted one.
+    metadata: String,
 }
 
 /// What a finished run reports (the caller's manifest is built from it).
@@ -430,9 +433,15 @@ impl Plan {
 }
 
 fn identity(spec: &RunSpec) -> Identity {
-    // Threads never change results, so a run may resume on another thread count.
+    // What does not change a run's records is left out, so a run resumes after its campaign
+    // grew (more speeds, more runs: the rules of `drumrheo.runner.prepare_output`), on another
+    // thread count or with another checkpoint interval.
     let mut config = spec.config.clone();
     config.solver.threads = 1;
+    config.drum.rpm = Vec::new();
+    config.protocol.runs = 1;
+    config.protocol.checkpoint_s = 1.0;
+    config.preset = None;
     Identity {
         config,
         rpm: spec.rpm,
@@ -1059,11 +1068,12 @@ pub fn run(
                 contacts: TableTotals::default(),
                 stats: TableTotals::default(),
                 timings: Timings::default(),
+                metadata: run_metadata(spec, &world).map_err(config_err)?,
             };
             (pos, world)
         }
     };
-    let metadata = run_metadata(spec, &world).map_err(config_err)?;
+    let metadata = pos.metadata.clone();
     let n_grains = world.grains.len().max(1) as f64;
     let mut runner = Runner {
         spec,
@@ -1210,8 +1220,7 @@ mod tests {
 
     #[test]
     fn stopped_runs_resume_to_identical_files() {
-        // The config is in every file's metadata: both runs checkpoint on every step before
-        // the recording.
+        // The config is in every file's metadata: both runs start with the same one.
         let mut reference = small_spec("ref");
         reference.config.protocol.checkpoint_s = 1e-9;
         completed(run(&reference, |_| Control::Continue).unwrap());
@@ -1247,6 +1256,11 @@ mod tests {
             // Nothing partial is left that reads as a part.
             let ckpt = checkpoint_path(&spec.out_dir, 24.0, 0);
             assert!(ckpt.exists());
+            // The campaign grows while the run waits (more speeds and runs, another checkpoint
+            // interval): the run resumes, and its files keep the metadata of its start.
+            spec.config.drum.rpm = vec![24.0, 12.0];
+            spec.config.protocol.runs = 5;
+            spec.config.protocol.checkpoint_s = 2e-9;
         }
         spec.threads = 2; // threads never change results
         let s = completed(run(&spec, |_| Control::Continue).unwrap());
