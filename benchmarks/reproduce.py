@@ -13,8 +13,9 @@ and to the campaign (speeds × runs), in core-hours and in wall hours on a given
 full paper run is hours of CPU, so this samples the steady flow rather than timing whole runs;
 recording adds a frame every 25–150 steps, small next to the NLGS sweeps (see the quick run's
 per-run times against its step counts). ``--state`` samples the flow from a saved flowing state
-(e.g. benchmarks/out/engine-paperdt1e-3-spinup2.state, the paper drum after 2 s at 6 rpm, written
-by the engine benchmark) instead of from the packing at rest, whose flow is not yet steady.
+(e.g. benchmarks/out/engine-paper-spinup2.state, the paper drum after 2 s at 6 rpm, which
+`cargo bench --bench engine -- paper --spinup 2` writes) instead of from the packing at rest,
+whose flow is not yet steady.
 """
 
 from __future__ import annotations
