@@ -233,10 +233,15 @@ def test_progress_stop_keeps_checkpoint_and_resumes_identically(
         warnings.simplefilter("ignore")
         with pytest.raises(DatasetError, match="no complete runs"):
             drumrheo.open_dataset(tmp_path)
-    done = run_one(config, tmp_path, RPM, 0, seed=seed, contacts=True)
+    # The campaign grows meanwhile (another speed, more runs): the run still resumes, and
+    # every file keeps the metadata of the run's start.
+    grown = load_config(config, drum={"rpm": [RPM, 12.0]}, protocol={"runs": 3})
+    done = run_one(grown, tmp_path, RPM, 0, seed=seed, contacts=True)
     assert done["complete"] is True and done["timings"]["sessions"] == 2
     for name in ("grains", "contacts", "stats"):
         assert table(tmp_path, name).equals(table(out, name)), name
+    for f in tmp_path.rglob("*.parquet"):
+        assert json.loads(pq.read_schema(f).metadata[b"drumrheo"])["config"] == config
 
 
 def test_rpm_labels_match_the_engine() -> None:
