@@ -307,3 +307,18 @@ def test_tls_scheduler(tmp_path: Path) -> None:
         finally:
             sim_mod.CONNECT_TIMEOUT_S = old
         assert "\n" not in str(err.value)
+
+
+def test_reproduce_stops_before_the_analysis_when_a_run_failed(
+        tmp_path: Path, dask_cluster: dict[str, Any]) -> None:
+    from drumrheo.campaign import reproduce
+    from drumrheo.errors import SimulationError
+
+    def broken(config: dict[str, Any], out: Path, rpm: float, run: int, **kw: Any) -> Any:
+        raise ValueError(f"no engine today for {rpm:g} rpm")
+
+    with pytest.raises(SimulationError, match=r"^4 of 4 run\(s\) failed \(rpm=60/run=0: "
+                                               r"ValueError: no engine today for 60 rpm\)"):
+        reproduce(tiny_config(), tmp_path / "ds", scheduler=dask_cluster["address"],
+                  progress=False, run_fn=broken)
+    assert not (tmp_path / "ds" / "results").exists()
