@@ -1,6 +1,7 @@
 """Type stubs of the native module (rust/python.rs). Use the wrappers in drumrheo.engine and
 drumrheo.config; this layer is thin on purpose."""
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -14,6 +15,21 @@ def preset_names() -> list[str]: ...
 def config_to_toml(json: str) -> str: ...
 def steps_per_frame(json: str, rpm: float) -> int: ...
 def run_seed(base: int, rpm: float, run: int) -> int: ...
+def rpm_label(rpm: float) -> str: ...
+def checkpoint_path(out_dir: str, rpm: float, run: int) -> str: ...
+def run_protocol(
+    config_json: str,
+    out_dir: str,
+    rpm: float,
+    run: int,
+    seed: int,
+    threads: int = 1,
+    contacts: bool = False,
+    progress: Callable[[dict[str, Any]], Any] | None = None,
+    progress_s: float = 0.25,
+) -> dict[str, Any]: ...
+
+SCHEMA_VERSION: int
 
 class World:
     @staticmethod
