@@ -322,3 +322,56 @@ def test_reproduce_stops_before_the_analysis_when_a_run_failed(
         reproduce(tiny_config(), tmp_path / "ds", scheduler=dask_cluster["address"],
                   progress=False, run_fn=broken)
     assert not (tmp_path / "ds" / "results").exists()
+
+
+def test_ctrl_c_stops_the_runs_cleanly_and_a_rerun_resumes(tmp_path: Path) -> None:
+    """SIGINT to the whole process group, as a terminal's Ctrl-C, while a run is stepping: exit
+    130, the local worker survives it and stops its run cleanly (checkpoint kept, nothing
+    half-written), and the rerun completes that run from its checkpoint."""
+    import re
+    import threading
+
+    config = tiny_config()
+    config["drum"]["rpm"] = [1.0]  # one slow turn: 66 000 steps, several seconds of engine
+    config["protocol"]["runs"] = 1
+    toml = tmp_path / "slow.toml"
+    toml.write_text(config_to_toml(config))
+    out = tmp_path / "ds"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "drumrheo", "simulate", "--config", str(toml), "--out", str(out),
+         "--workers", "1"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
+    )
+    assert proc.stderr is not None and proc.stdout is not None
+    err = bytearray()
+    stepping = threading.Event()
+
+    def read_bar(stream: Any) -> None:  # the progress bar says when the run is stepping
+        while chunk := stream.read1(4096):
+            err.extend(chunk)
+            steps = re.findall(rb"\| *(\d+)/\d+ \[", bytes(err[-400:]))
+            if steps and int(steps[-1]) > 0:
+                stepping.set()
+
+    reader = threading.Thread(target=read_bar, args=(proc.stderr,), daemon=True)
+    reader.start()
+    try:
+        assert stepping.wait(timeout=90), bytes(err).decode(errors="replace")[-500:]
+        os.killpg(proc.pid, signal.SIGINT)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        reader.join(timeout=10)
+        proc.stdout.close()
+        proc.stderr.close()
+    assert proc.returncode == 130, bytes(err).decode(errors="replace")[-500:]
+    assert b"interrupted; completed runs are kept" in err
+    assert not list(out.rglob("*.tmp"))
+    assert not (out / "runs" / "rpm=1" / "run=0.json").exists()
+    assert (out / "checkpoints" / "rpm=1" / "run=0.ckpt").exists()
+    summary = simulate(config, out, workers=1, progress=False)
+    assert summary.ok, summary.describe()
+    manifest = summary.results[0].manifest
+    assert manifest is not None and manifest["timings"]["sessions"] == 2

@@ -23,7 +23,6 @@ the same way. Rerunning resumes: a task whose manifest says complete returns at 
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import math
 import os
@@ -33,7 +32,7 @@ import threading
 import time
 import traceback
 import uuid
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -282,16 +281,15 @@ def _security(
     return None
 
 
-@contextlib.contextmanager
-def _sigint_ignored() -> Iterator[None]:
-    if threading.current_thread() is not threading.main_thread():
-        yield  # only the main thread may touch signal handlers; nothing to protect then
-        return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
+def dask_setup(worker: Any) -> None:
+    """Dask preload of the local cluster's workers (``preload=["drumrheo.simulate"]``).
+
+    The worker processes share the terminal's process group, so a Ctrl-C would kill them
+    mid-step with nothing checkpointed. They ignore SIGINT instead; the client, which gets it,
+    asks the runs to stop cleanly (`_stop_runs`) and then closes the cluster.
+    """
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _connect(
@@ -306,22 +304,19 @@ def _connect(
             raise ConfigError(f"workers = {n}: allowed >= 1")
         # Loopback only, scheduler and dashboard both: whoever reaches a Dask scheduler can run
         # arbitrary code as this user. Port 0: the OS picks a free one (no clash with others).
-        # The worker processes inherit an ignored SIGINT (Python keeps SIG_IGN across exec), so
-        # a Ctrl-C at the terminal reaches only this process, which then asks the runs to stop
-        # cleanly instead of having the workers die mid-step with nothing checkpointed.
-        with _sigint_ignored():
-            cluster = LocalCluster(
-                n_workers=n,
-                threads_per_worker=1,
-                processes=True,
-                host="127.0.0.1",
-                scheduler_port=0,
-                dashboard_address="127.0.0.1:0",
-                security=security,
-                # Runs report their own errors; Dask's warnings (e.g. on Ctrl-C, a worker killed
-                # mid-run) would only bury them.
-                silence_logs=logging.ERROR,
-            )
+        cluster = LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            scheduler_port=0,
+            dashboard_address="127.0.0.1:0",
+            security=security,
+            preload=[__name__],  # dask_setup: workers leave Ctrl-C to this process
+            # Runs report their own errors; Dask's warnings (e.g. on Ctrl-C, a worker killed
+            # mid-run) would only bury them.
+            silence_logs=logging.ERROR,
+        )
         try:
             client = Client(cluster, security=security)
         except BaseException:
