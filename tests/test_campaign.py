@@ -277,6 +277,7 @@ def test_local_cluster_listens_on_loopback_only() -> None:
 def test_tls_scheduler(tmp_path: Path) -> None:
     """A `tls://` scheduler with certificates: reached with the certificate options, refused
     in one line without them."""
+    pytest.importorskip("cryptography", reason="Security.temporary() makes the certificates")
     from distributed.security import Security
 
     from drumrheo import simulate as sim_mod
@@ -375,3 +376,19 @@ def test_ctrl_c_stops_the_runs_cleanly_and_a_rerun_resumes(tmp_path: Path) -> No
     assert summary.ok, summary.describe()
     manifest = summary.results[0].manifest
     assert manifest is not None and manifest["timings"]["sessions"] == 2
+
+
+def test_progress_sums_the_runs_steps() -> None:
+    """The bar's arithmetic: estimates until a run reports its own total, finished runs count in
+    full, failed ones stop counting towards the total (so the ETA does not wait for them)."""
+    from drumrheo.simulate import _Progress
+
+    bar = _Progress(["60/0", "60/1"], {"60/0": 1000.0, "60/1": 1000.0}, enabled=False)
+    bar.handle((0.0, {"key": "60/0", "phase": "recording", "step": 300, "total_steps": 1200}))
+    bar.handle((0.0, {"key": "60/1", "phase": "settling", "step": 50, "total_steps": 900}))
+    bar.handle((0.0, {"key": "elsewhere/0", "step": 5}))  # another campaign's event: ignored
+    bar.handle((0.0, {"key": "60/0", "step": 200}))  # late, out-of-order event: never backwards
+    assert (bar.step, bar.total) == ({"60/0": 300, "60/1": 50}, {"60/0": 1200, "60/1": 900})
+    bar.finish("60/0", "done")
+    bar.finish("60/1", "failed")
+    assert (bar.step, bar.total) == ({"60/0": 1200, "60/1": 50}, {"60/0": 1200, "60/1": 50})
