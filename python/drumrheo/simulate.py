@@ -19,6 +19,13 @@ the same on a LocalCluster and across machines.
 Failures stay local: a task catches its run's exception and returns it as a failed result, so one
 bad run never cancels the others; a worker that dies shows up as an errored future and is reported
 the same way. Rerunning resumes: a task whose manifest says complete returns at once.
+
+Ctrl-C: Dask cannot interrupt a running task, and a worker killed mid-run loses everything since
+its last checkpoint. So the local workers ignore the terminal's SIGINT (a Dask preload), and the
+client, on KeyboardInterrupt, sets a campaign-wide Dask `Event`; each run looks at it every few
+seconds from its progress callback and answers run_one's ``"stop"``, which stops the engine
+cleanly and keeps the checkpoint. The same works for a remote cluster, which never sees the
+client's signal at all.
 """
 
 from __future__ import annotations
@@ -497,8 +504,9 @@ def simulate(
     ``overwrite``. ``run_fn`` replaces `drumrheo.runner.run_one` (same signature; it must be
     importable or picklable on the workers), e.g. to wrap it in a custom protocol.
 
-    A run that fails is reported in the summary and does not stop the others. Ctrl-C cancels
-    what is left and raises KeyboardInterrupt; complete runs are kept.
+    A run that fails is reported in the summary and does not stop the others. Ctrl-C asks the
+    running runs to stop cleanly (each keeps a checkpoint to resume from), drops the queued ones
+    and raises KeyboardInterrupt; complete runs are kept.
     """
     t0 = time.perf_counter()
     config = _resolve(source, rpm, runs, seed)
