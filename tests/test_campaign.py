@@ -25,7 +25,7 @@ import pytest
 from drumrheo.cli import main
 from drumrheo.config import config_to_toml, load_config, run_seed
 from drumrheo.dataset import open_dataset
-from drumrheo.simulate import simulate
+from drumrheo.ensemble import simulate
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -225,9 +225,6 @@ def test_bad_scheduler_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture
     assert "scheduler" in err and "\n" not in err
 
 
-# A 40-disk drum has no creeping layer to fit, so figure 1's creep panel has no labelled line
-# and matplotlib warns about its empty legend (figures.py; harmless, the figure is drawn).
-@pytest.mark.filterwarnings("ignore:No artists with labels found to put in legend:UserWarning")
 def test_reproduce_tiny_campaign(tmp_path: Path, dask_cluster: dict[str, Any]) -> None:
     from drumrheo.campaign import reproduce
 
@@ -241,8 +238,6 @@ def test_reproduce_tiny_campaign(tmp_path: Path, dask_cluster: dict[str, Any]) -
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not os.environ.get("DRUMRHEO_SLOW"),
-                    reason="minutes of CPU: set DRUMRHEO_SLOW=1 (benchmarks/reproduce.py times it)")
 def test_reproduce_quick_preset(tmp_path: Path) -> None:
     """The README's main job, end to end (minutes: excluded from the default run)."""
     out = tmp_path / "quick"
@@ -256,7 +251,7 @@ def test_local_cluster_listens_on_loopback_only() -> None:
     listen beyond 127.0.0.1 (scheduler, dashboard if bokeh is installed, workers, nannies)."""
     import psutil
 
-    from drumrheo.simulate import _close, _connect
+    from drumrheo.ensemble import _close, _connect
 
     client, cluster, _ = _connect(None, 2, 1, None)
     try:
@@ -280,7 +275,7 @@ def test_tls_scheduler(tmp_path: Path) -> None:
     pytest.importorskip("cryptography", reason="Security.temporary() makes the certificates")
     from distributed.security import Security
 
-    from drumrheo import simulate as sim_mod
+    from drumrheo import ensemble as sim_mod
     from drumrheo.errors import DrumrheoError
 
     temp = Security.temporary()  # one self-signed certificate and key, PEM text
@@ -381,7 +376,7 @@ def test_ctrl_c_stops_the_runs_cleanly_and_a_rerun_resumes(tmp_path: Path) -> No
 def test_progress_sums_the_runs_steps() -> None:
     """The bar's arithmetic: estimates until a run reports its own total, finished runs count in
     full, failed ones stop counting towards the total (so the ETA does not wait for them)."""
-    from drumrheo.simulate import _Progress
+    from drumrheo.ensemble import _Progress
 
     bar = _Progress(["60/0", "60/1"], {"60/0": 1000.0, "60/1": 1000.0}, enabled=False)
     bar.handle((0.0, {"key": "60/0", "phase": "recording", "step": 300, "total_steps": 1200}))

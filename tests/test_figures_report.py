@@ -11,7 +11,7 @@ from matplotlib.figure import Figure
 from PIL import Image
 
 from drumrheo import synthetic as sy
-from drumrheo.analyze import analyze
+from drumrheo.analysis import analyze
 from drumrheo.errors import DatasetError
 from drumrheo.figures import FIGURES, load_results, render_figures
 from drumrheo.tensors import FIELD_COLUMNS

@@ -24,11 +24,11 @@ _LAZY = {
     "Simulation": "drumrheo.engine",
     "load_config": "drumrheo.config",
     "preset_names": "drumrheo.config",
-    "simulate": "drumrheo.simulate",
+    "simulate": "drumrheo.ensemble",
     "open_dataset": "drumrheo.dataset",
     "dataset_info": "drumrheo.dataset",
     "grain_scale_fields": "drumrheo.fields",
-    "analyze": "drumrheo.analyze",
+    "analyze": "drumrheo.analysis",
     "render_figures": "drumrheo.figures",
     "reproduce": "drumrheo.campaign",
 }

@@ -1,6 +1,6 @@
 """`drumrheo reproduce`: the whole study in one call — simulate, analyze, figures, report.
 
-Each stage is the public function a notebook would call (`drumrheo.simulate`, `drumrheo.analyze`),
+Each stage is the public function a notebook would call (`drumrheo.ensemble`, `drumrheo.analysis`),
 so this module only chains them, stops when a run failed (a report over part of an ensemble would
 silently change its statistics), and records how long each stage took. Rerunning after a failure
 or Ctrl-C resumes: complete runs are skipped.
@@ -37,12 +37,12 @@ def reproduce(
     ``preset`` names a shipped preset (``quick``, ``paper``); a TOML path or a config dict works
     too (then ``out`` is required). ``out`` defaults to ``drumrheo-<preset>``; the dataset goes
     there and the analysis to ``OUT/results``. ``scheduler`` and ``workers`` are those of
-    `drumrheo.simulate.simulate`, as are any further keywords (``security``, ``tls_ca_file``,
+    `drumrheo.ensemble.simulate`, as are any further keywords (``security``, ``tls_ca_file``,
     ``threads``, …). Raises
     `SimulationError` naming the failed runs if any run failed (the complete ones are kept).
     """
-    from drumrheo.analyze import analyze
-    from drumrheo.simulate import simulate
+    from drumrheo.analysis import analyze
+    from drumrheo.ensemble import simulate
 
     names = preset_names()
     is_name = isinstance(preset, str) and not preset.endswith(".toml")

@@ -25,6 +25,13 @@ def _rpm_list(text: str) -> list[float]:
     return values
 
 
+def _add_tls(parser: argparse.ArgumentParser) -> None:
+    tls = parser.add_argument_group("TLS to a remote scheduler (tls:// addresses)")
+    tls.add_argument("--tls-ca-file", help="CA certificate that signed the scheduler's")
+    tls.add_argument("--tls-cert", help="this client's certificate (PEM)")
+    tls.add_argument("--tls-key", help="this client's private key (PEM)")
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="drumrheo",
@@ -49,6 +56,7 @@ def _build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--workers", type=int, help="local Dask workers (default: one per core)")
     sim.add_argument("--overwrite", action="store_true", help="recompute complete runs too")
     sim.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_tls(sim)
 
     ana = sub.add_parser("analyze", help="grain-scale fields, profiles and fits from a dataset")
     ana.add_argument("dataset", type=Path)
@@ -70,6 +78,7 @@ def _build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--scheduler", help="Dask scheduler address (tcp://, tls://) or file")
     rep.add_argument("--workers", type=int, help="local Dask workers (default: one per core)")
     rep.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_tls(rep)
 
     info = sub.add_parser("info", help="summarise a dataset: speeds, runs, frames, sizes")
     info.add_argument("dataset", type=Path)
@@ -78,7 +87,7 @@ def _build_parser() -> argparse.ArgumentParser:
 
 def _run(args: argparse.Namespace) -> int:
     if args.command == "simulate":
-        from drumrheo.simulate import simulate
+        from drumrheo.ensemble import simulate
 
         summary = simulate(
             args.preset if args.preset is not None else args.config,
@@ -92,11 +101,14 @@ def _run(args: argparse.Namespace) -> int:
             workers=args.workers,
             overwrite=args.overwrite,
             progress=not args.no_progress,
+            tls_ca_file=args.tls_ca_file,
+            tls_cert=args.tls_cert,
+            tls_key=args.tls_key,
         )
         print(summary.describe())
         return 0 if summary.ok else 1
     if args.command == "analyze":
-        from drumrheo.analyze import analyze
+        from drumrheo.analysis import analyze
 
         results = analyze(
             args.dataset, args.out, cell=args.cell, strain_rate_convention=args.convention
@@ -118,6 +130,9 @@ def _run(args: argparse.Namespace) -> int:
             scheduler=args.scheduler,
             workers=args.workers,
             progress=not args.no_progress,
+            tls_ca_file=args.tls_ca_file,
+            tls_cert=args.tls_cert,
+            tls_key=args.tls_key,
         )
         print(f"report: {report}")
         return 0

@@ -60,6 +60,12 @@ class Results:
         return f"I = |γ̇ᵈ| d / √(P/ρ)  ({CONVENTION_LABEL[self.convention]})"
 
 
+def _legend(ax: Any) -> None:
+    """A legend only where something is labelled (a tiny drum may have no creep fit to show)."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
+
+
 def load_results(results_dir: str | Path) -> Results:
     root = Path(results_dir)
     needed = ["fields.parquet", "profiles.parquet", "fits.json"]
@@ -147,15 +153,15 @@ def figure_1(r: Results) -> Figure:
     axes[0, 1].set_xlabel("u_x at x = 0 (drum frame), m/s")
     axes[0, 1].set_ylabel("z / d")
     axes[0, 1].axvline(0, color="0.7", lw=0.8)
-    axes[0, 1].legend(fontsize=8)
+    _legend(axes[0, 1])
     axes[0, 1].set_title("linear fit in the flowing layer")
     axes[1, 0].set_xlabel("u_x at x = 0 (drum frame), m/s (log)")
     axes[1, 0].set_ylabel("z / d")
     axes[1, 0].set_title("exponential creep below the flowing layer")
-    axes[1, 0].legend(fontsize=8)
+    _legend(axes[1, 0])
     axes[1, 1].set_xlabel("ν at x = 0 (exact disk–cell overlap)")
     axes[1, 1].set_ylabel("z / d")
-    axes[1, 1].legend(fontsize=8)
+    _legend(axes[1, 1])
     fig.suptitle("Figure 1 — velocity and volume fraction (analysis frame, lengths in d)")
     fig.tight_layout()
     return fig
@@ -183,7 +189,7 @@ def _friction_panels(r: Results, column: str, ylabel: str, with_fit: bool, numbe
             ax.set_xlabel(r.i_label() if row == 1 else "I" + (" (log)" if log else ""))
             ax.set_ylabel(ylabel)
             ax.set_title(f"{where}, {'log' if log else 'linear'} I")
-    axes[0, 0].legend(fontsize=8)
+    _legend(axes[0, 0])
     fig.suptitle(f"Figure {number} — {title} ({CONVENTION_LABEL[r.convention]})")
     fig.tight_layout()
     return fig
@@ -219,7 +225,7 @@ def figure_4(r: Results) -> Figure:
     axes[0].set_xlabel(r.i_label())
     axes[0].set_ylabel("ν")
     axes[0].set_title("ν(I), line: ν_max − a I")
-    axes[0].legend(fontsize=8)
+    _legend(axes[0])
     axes[1].axhline(0, color="0.5", lw=0.8)
     axes[1].set_xlabel("I")
     axes[1].set_ylabel("δθ = θ_τ − θ_γ̇ᵈ, degrees (tension positive)")

@@ -1,4 +1,4 @@
-"""One run of a campaign, start to finish: the single-run building block of `drumrheo.simulate`.
+"""One run of a campaign, start to finish: the single-run building block of `drumrheo.ensemble`.
 
 `run_one` runs (or resumes, or skips) one (rpm, run) of the protocol of PHYSICS.md §1 in the
 engine (`drumrheo._core.run_protocol`, GIL released while stepping) and writes the run manifest

@@ -246,11 +246,16 @@ fn paper_packing_settles_with_the_free_surface_near_the_centre() {
     assert!(report.settled, "{report:?}");
     let big_r = config.drum.radius;
     let g = &w.grains;
-    let mut tops: Vec<f64> =
-        (0..g.len()).filter(|&i| g.x[i].abs() < 0.05).map(|i| g.y[i] + g.radius[i]).collect();
+    let mut tops: Vec<f64> = (0..g.len())
+        .filter(|&i| g.x[i].abs() < 0.05)
+        .map(|i| g.y[i] + g.radius[i])
+        .collect();
     tops.sort_by(f64::total_cmp);
     let surface = tops[tops.len() - 5];
-    assert!(surface > -0.08 * big_r && surface < 0.02 * big_r, "surface at {surface} m");
+    assert!(
+        surface > -0.08 * big_r && surface < 0.02 * big_r,
+        "surface at {surface} m"
+    );
     for i in 0..g.len() {
         assert!((g.x[i].powi(2) + g.y[i].powi(2)).sqrt() + g.radius[i] < big_r * 1.001);
     }

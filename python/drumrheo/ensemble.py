@@ -289,7 +289,7 @@ def _security(
 
 
 def dask_setup(worker: Any) -> None:
-    """Dask preload of the local cluster's workers (``preload=["drumrheo.simulate"]``).
+    """Dask preload of the local cluster's workers (``preload=["drumrheo.ensemble"]``).
 
     The worker processes share the terminal's process group, so a Ctrl-C would kill them
     mid-step with nothing checkpointed. They ignore SIGINT instead; the client, which gets it,
