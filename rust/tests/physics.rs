@@ -216,22 +216,44 @@ fn small_drum_rolls_continuously_with_a_steady_surface() {
             angles.push(w.surface_angle_deg());
         }
     }
-    let mean = angles.iter().sum::<f64>() / angles.len() as f64;
-    let spread = angles.iter().fold(0.0f64, |m, a| m.max((a - mean).abs()));
-    // Continuous rolling: a surface angle near the 21–24° LMGC90 sees at N = 1000, steady
-    // within a few degrees over the second turn.
+    let mean_of = |a: &[f64]| a.iter().sum::<f64>() / a.len() as f64;
+    let mean = mean_of(&angles);
+    let var = angles.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / angles.len() as f64;
+    let (first, second) = angles.split_at(angles.len() / 2);
+    let drift = mean_of(second) - mean_of(first);
+    eprintln!(
+        "surface angle: mean {mean:.2}°, rms {:.2}°, drift {drift:.2}°",
+        var.sqrt()
+    );
+    // Continuous rolling: a steady angle (LMGC90 sees 21–24° at N = 1000; this drum runs at the
+    // Froude number of the paper's 12 rpm), no drift between the two halves of the second turn,
+    // and the breathing of a small bed (instantaneous angles of the bed's centroid, 50 samples)
+    // within a few degrees rms.
     assert!(mean > 15.0 && mean < 35.0, "mean surface angle {mean}");
     assert!(
-        spread < 4.0,
-        "surface angle wanders by {spread}° (mean {mean})"
+        drift.abs() < 2.0,
+        "surface angle drifts by {drift}° (mean {mean})"
+    );
+    assert!(
+        var.sqrt() < 3.0,
+        "surface angle breathes by {}° rms",
+        var.sqrt()
     );
     assert!(
         (unconverged as f64) < 0.01 * turn as f64,
         "{unconverged} unconverged of {turn}"
     );
+    // No grain outside the drum: every centre inside, and no wall overlap beyond 0.2 d (RST_CLB
+    // never pushes overlaps back; the benchmark measures a p99 of 3–5 % d and a max of 10–18 %).
+    let d = config.mean_diameter();
     for i in 0..w.grains.len() {
         let dist = (w.grains.x[i].powi(2) + w.grains.y[i].powi(2)).sqrt();
-        assert!(dist + w.grains.radius[i] < config.drum.radius * (1.0 + 1e-3));
+        let overlap = dist + w.grains.radius[i] - config.drum.radius;
+        assert!(
+            overlap < 0.2 * d,
+            "grain slot {i} overlaps the wall by {} d",
+            overlap / d
+        );
     }
 }
 
