@@ -217,6 +217,7 @@ pub struct World {
     y_pred: Vec<f64>,
     v_begin: Vec<BodyVel>,
     new_cache: Vec<(u64, f64, f64)>,
+    wall_scratch: Vec<(Partner, f64, [f64; 2], f64)>,
     pool: Option<rayon::ThreadPool>,
 }
 
@@ -252,6 +253,7 @@ impl World {
             y_pred: Vec::new(),
             v_begin: Vec::new(),
             new_cache: Vec::new(),
+            wall_scratch: Vec::new(),
             pool,
         }
     }
@@ -397,13 +399,13 @@ impl World {
         self.solver_contacts.clear();
         self.contacts.clear();
         let mut candidates = self.pairs.len() as u32;
+        // Wall candidates of one grain; a field so the step loop does not allocate.
+        let mut walls = std::mem::take(&mut self.wall_scratch);
         let p = &self.params;
         let g = &self.grains;
         for i in 0..n {
             let (xi, yi, ri) = (self.x_pred[i], self.y_pred[i], g.radius[i]);
-            let mut walls: [(Partner, f64, [f64; 2], f64); 8] =
-                [(Partner::Drum, 0.0, [0.0; 2], 0.0); 8];
-            let mut n_walls = 0;
+            walls.clear();
             if let Some(drum) = &self.drum {
                 let dist = (xi * xi + yi * yi).sqrt();
                 let gap = drum.radius - dist - ri;
@@ -411,8 +413,7 @@ impl World {
                     // n points from the wall into the grain; the wall moves at Ω ẑ × c.
                     let nrm = [-xi / dist, -yi / dist];
                     let wall_ut = drum.omega * (dist + ri);
-                    walls[n_walls] = (Partner::Drum, gap, nrm, wall_ut);
-                    n_walls += 1;
+                    walls.push((Partner::Drum, gap, nrm, wall_ut));
                 }
             }
             for (k, s) in self.segments.iter().enumerate() {
@@ -420,13 +421,12 @@ impl World {
                 let (dx, dy) = (xi - c[0], yi - c[1]);
                 let dist = (dx * dx + dy * dy).sqrt();
                 let gap = dist - ri;
-                if gap < p.alert && dist > 0.0 && n_walls < walls.len() {
-                    walls[n_walls] = (Partner::Segment(k as u32), gap, [dx / dist, dy / dist], 0.0);
-                    n_walls += 1;
+                if gap < p.alert && dist > 0.0 {
+                    walls.push((Partner::Segment(k as u32), gap, [dx / dist, dy / dist], 0.0));
                 }
             }
-            candidates += n_walls as u32;
-            for &(partner, gap, nrm, wall_ut) in &walls[..n_walls] {
+            candidates += walls.len() as u32;
+            for &(partner, gap, nrm, wall_ut) in &walls {
                 if gap > 0.0 {
                     continue;
                 }
@@ -511,6 +511,7 @@ impl World {
             self.contacts.gap.push(gap);
         }
         self.stats.candidate_contacts = candidates;
+        self.wall_scratch = walls;
     }
 
     fn warm_start(&mut self) {
