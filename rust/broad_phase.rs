@@ -1,9 +1,10 @@
 //! Broad phase: a uniform cell grid, rebuilt every step by counting sort.
 //!
 //! The cell side is at least 2 r_max + alert, so every pair closer than the alert distance sits
-//! in the same or a neighbouring cell. Candidate pairs come out sorted by (i, j) slot, the order
-//! the solver sweeps them in, whatever the number of threads: each grain's partners are found
-//! independently and the per-grain lists are concatenated in slot order.
+//! in the same or a neighbouring cell. Candidate pairs come out sorted by (i, j) slot (the world
+//! then deals them into interleaved sweep streams), whatever the number of threads: each
+//! grain's partners are found independently and the per-grain lists are concatenated in slot
+//! order.
 
 use rayon::prelude::*;
 
