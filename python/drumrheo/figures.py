@@ -280,7 +280,7 @@ def figure_6(r: Results, rpm: float | None = None) -> Figure:
         xs = np.linspace(ext[0], ext[1], a.shape[1])
         zs = np.linspace(ext[2], ext[3], a.shape[0])
         axes[1].contour(xs, zs, np.nan_to_num(a, nan=-9), levels=[0.0], colors="cyan")
-    axes[1].set_title(f"accumulated deformation ({CONVENTION_LABEL[r.convention]}), cyan: δ = 1")
+    axes[1].set_title(f"accumulated deformation, cyan: δ = 1\n({CONVENTION_LABEL[r.convention]})")
     fig.suptitle("Figure 6 — maps of misalignment and deformation")
     fig.tight_layout()
     return fig
