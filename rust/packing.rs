@@ -96,8 +96,50 @@ pub struct SettleReport {
     pub settled: bool,
 }
 
-/// Steps with the drum at rest until the mean kinetic energy per grain falls below
-/// `settle_ke · m̄ g d̄` (after at least `settle_min_s`), or `settle_max_s` passes.
+/// When settling ends: the mean kinetic energy per grain below `settle_ke · m̄ g d̄`, after at
+/// least `settle_min_s`, and at the latest after `settle_max_s`. One definition for
+/// [`settle`] and the run protocol, which steps the same loop between checkpoints.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SettleCriterion {
+    /// Mean kinetic energy per grain below which the bed counts as settled, J per m.
+    pub threshold: f64,
+    pub min_steps: u64,
+    pub max_steps: u64,
+}
+
+impl SettleCriterion {
+    pub fn new(world: &World, config: &DrumConfig) -> Self {
+        let n = world.grains.len().max(1) as f64;
+        let mean_mass = (0..world.grains.len())
+            .map(|i| world.grains.mass(i))
+            .sum::<f64>()
+            / n;
+        let (min_steps, max_steps) = Self::step_bounds(config);
+        Self {
+            threshold: config.protocol.settle_ke
+                * mean_mass
+                * world.params.gravity
+                * config.mean_diameter(),
+            min_steps,
+            max_steps,
+        }
+    }
+
+    /// (min, max) settling steps from `settle_min_s`, `settle_max_s` and the step.
+    pub fn step_bounds(config: &DrumConfig) -> (u64, u64) {
+        let (p, h) = (&config.protocol, config.solver.dt);
+        (
+            (p.settle_min_s / h).ceil() as u64,
+            (p.settle_max_s / h).ceil().max(1.0) as u64,
+        )
+    }
+
+    pub fn settled(&self, steps: u64, mean_kinetic_energy: f64) -> bool {
+        steps >= self.min_steps && mean_kinetic_energy < self.threshold
+    }
+}
+
+/// Steps with the drum at rest until the [`SettleCriterion`] holds or its step bound passes.
 /// `on_progress(fraction)` is called every few steps and may stop the run by returning false.
 pub fn settle(
     world: &mut World,
@@ -106,16 +148,10 @@ pub fn settle(
 ) -> Result<SettleReport, EngineError> {
     let saved_omega = world.drum.map_or(0.0, |d| d.omega);
     world.set_drum_omega(0.0);
-    let p = &config.protocol;
+    let criterion = SettleCriterion::new(world, config);
     let n = world.grains.len().max(1) as f64;
-    let mean_mass = (0..world.grains.len())
-        .map(|i| world.grains.mass(i))
-        .sum::<f64>()
-        / n;
-    let threshold = p.settle_ke * mean_mass * world.params.gravity * config.mean_diameter();
     let h = world.params.dt;
-    let min_steps = (p.settle_min_s / h).ceil() as u64;
-    let max_steps = (p.settle_max_s / h).ceil().max(1.0) as u64;
+    let max_steps = criterion.max_steps;
     let mut report = SettleReport {
         steps: 0,
         time: 0.0,
@@ -126,7 +162,7 @@ pub fn settle(
         let ke = world.step()?.kinetic_energy / n;
         report.steps = k;
         report.mean_kinetic_energy = ke;
-        if k >= min_steps && ke < threshold {
+        if criterion.settled(k, ke) {
             report.settled = true;
             break;
         }

@@ -36,7 +36,7 @@ use std::time::{Duration, Instant};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{ConfigError, DrumConfig};
-use crate::packing::build_world;
+use crate::packing::{build_world, SettleCriterion};
 use crate::recorder::{
     write_atomic, ContactColumns, GrainColumns, ParquetSink, RecordError, StatsRow, Table,
 };
@@ -406,15 +406,15 @@ impl Plan {
         let p = &c.protocol;
         let steps_per_frame = c.steps_per_frame(spec.rpm)?;
         let per_turn = p.n_frames as f64 * steps_per_frame as f64;
-        let h = c.solver.dt;
+        let (settle_min_steps, settle_max_steps) = SettleCriterion::step_bounds(&c);
         Ok(Self {
             steps_per_frame,
             transient_steps: (p.transient_turns * per_turn).round() as u64,
             n_frames: p.n_frames,
             frames_per_part: p.frames_per_part,
             frames_per_row_group: p.frames_per_row_group as usize,
-            settle_min_steps: (p.settle_min_s / h).ceil() as u64,
-            settle_max_steps: (p.settle_max_s / h).ceil().max(1.0) as u64,
+            settle_min_steps,
+            settle_max_steps,
             omega: DrumConfig::omega(spec.rpm),
             mean_diameter: c.mean_diameter(),
             checkpoint_every: Duration::from_secs_f64(p.checkpoint_s.min(1.0e9)),
@@ -1041,15 +1041,7 @@ pub fn run(
             let mut c = spec.config.clone();
             c.solver.threads = spec.threads;
             let world = build_world(&c, spec.seed).map_err(config_err)?;
-            let n = world.grains.len().max(1) as f64;
-            let mean_mass = (0..world.grains.len())
-                .map(|i| world.grains.mass(i))
-                .sum::<f64>()
-                / n;
-            let settle_threshold = spec.config.protocol.settle_ke
-                * mean_mass
-                * world.params.gravity
-                * spec.config.mean_diameter();
+            let settle_threshold = SettleCriterion::new(&world, &spec.config).threshold;
             let pos = Position {
                 identity: wanted,
                 phase: Phase::Settling,
