@@ -210,6 +210,7 @@ pub struct World {
     times: StageTimes,
     contacts: ContactSet,
     solver_contacts: Vec<SolverContact>,
+    solver_workspace: solver::Workspace,
     bodies: Vec<BodyVel>,
     grid: CellGrid,
     pairs: Vec<(u32, u32)>,
@@ -247,6 +248,7 @@ impl World {
             times: StageTimes::default(),
             contacts: ContactSet::default(),
             solver_contacts: Vec::new(),
+            solver_workspace: solver::Workspace::default(),
             bodies: Vec::new(),
             grid: CellGrid::default(),
             pairs: Vec::new(),
@@ -323,6 +325,7 @@ impl World {
             &mut self.solver_contacts,
             &mut self.bodies,
             &self.params.solver_settings(),
+            &mut self.solver_workspace,
         );
         let t3 = Instant::now();
         self.update_velocities();
@@ -389,13 +392,17 @@ impl World {
 
     /// Deals the (i, j)-sorted pairs into `SWEEP_STREAMS` interleaved streams: pair k of the
     /// sweep comes from a different part of the bed than pair k − 1, so consecutive contact
-    /// updates rarely share a body and the CPU overlaps them instead of waiting for the
-    /// previous update's velocity writes. Each stream keeps the bottom-up spatial order. The
-    /// order depends on the scene only (not on threads). Measured on the flowing paper drum
-    /// (LMGC90 settings, idle machine): 11.4 → 9.2 ns per contact update and 969 → 944 sweeps
-    /// per step with 4 streams; 2 streams gave 9.9 ns, 8 gave 9.3 ns and more sweeps.
+    /// updates rarely share a body. The solver packs consecutive contacts into 4-lane blocks
+    /// that share no grain, so blocks fill up, and with 16 streams block b + 1 comes from other
+    /// streams than block b: the CPU overlaps them instead of waiting for the previous block's
+    /// velocity writes. Each stream keeps the bottom-up spatial order. The order depends on the
+    /// scene only (not on threads). Measured on the flowing paper drum (LMGC90 settings, the
+    /// blocked AVX2 sweep, alternating runs on a loaded machine): 6.8 ns per contact update with
+    /// 4 streams, 5.4 with 8, 4.3 with 16, no better with 32 or 64; sweeps per step unchanged
+    /// (971 / 975 / 969 / 984 / 962 over the same 100 steps), and the quick drum's surface
+    /// statistics the same with 4 or 16 (seeds 7–12: mean angle 25.2–29.1° vs 26.7–28.9°).
     fn interleave_pairs(&mut self) {
-        const SWEEP_STREAMS: usize = 4;
+        const SWEEP_STREAMS: usize = 16;
         let n = self.pairs.len();
         let len = n.div_ceil(SWEEP_STREAMS);
         self.pair_scratch.clear();
