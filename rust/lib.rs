@@ -7,6 +7,7 @@
 
 pub mod broad_phase;
 pub mod config;
+pub mod field_sums;
 pub mod grains;
 pub mod packing;
 pub mod protocol;

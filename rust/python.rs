@@ -270,6 +270,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(run_seed_py, m)?)?;
     m.add_class::<PyWorld>()?;
     add_protocol(m)?;
+    add_field_sums(m)?;
     Ok(())
 }
 
@@ -416,5 +417,137 @@ pub(crate) fn add_protocol(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(rpm_label, m)?)?;
     m.add_function(wrap_pyfunction!(checkpoint_path, m)?)?;
     m.add("SCHEMA_VERSION", crate::protocol::SCHEMA_VERSION)?;
+    Ok(())
+}
+
+// --- the analysis' accumulate kernel (rust/field_sums.rs) -----------------------------------
+
+fn grains_files(
+    py: Python<'_>,
+    paths: Vec<std::path::PathBuf>,
+    runs: Vec<i64>,
+) -> PyResult<Vec<crate::field_sums::GrainsFile>> {
+    if paths.len() != runs.len() {
+        return Err(error_of(
+            py,
+            "DatasetError",
+            format!("{} paths but {} runs", paths.len(), runs.len()),
+        ));
+    }
+    Ok(paths
+        .into_iter()
+        .zip(runs)
+        .map(|(path, run)| crate::field_sums::GrainsFile { path, run })
+        .collect())
+}
+
+/// Runs `f` without the GIL; Ctrl-C is checked between windows of work items.
+fn detached<T: Send>(
+    py: Python<'_>,
+    f: impl FnOnce(&mut dyn FnMut() -> bool) -> Result<T, crate::field_sums::KernelError> + Send,
+) -> PyResult<T> {
+    let mut raised: Option<PyErr> = None;
+    let result = py.detach(|| {
+        let mut keep_going = || {
+            Python::attach(|py| match py.check_signals() {
+                Ok(()) => true,
+                Err(e) => {
+                    raised = Some(e);
+                    false
+                }
+            })
+        };
+        f(&mut keep_going)
+    });
+    if let Some(e) = raised {
+        return Err(e);
+    }
+    result.map_err(|e| error_of(py, "DatasetError", e.0))
+}
+
+/// The surface pass of one speed over grains files (`runs[k]` is the run of `paths[k]`):
+/// a dict of numpy arrays, `frames_run`/`frames` (distinct frames per run) and the lab grid of
+/// side `mean_diameter`: `jx`, `jy`, `rows`, `r2`, `ax`, `ay`, `r_max` (SI units).
+#[pyfunction]
+#[pyo3(signature = (paths, runs, mean_diameter, threads=0))]
+fn surface_sums<'py>(
+    py: Python<'py>,
+    paths: Vec<std::path::PathBuf>,
+    runs: Vec<i64>,
+    mean_diameter: f64,
+    threads: usize,
+) -> PyResult<Bound<'py, PyDict>> {
+    let files = grains_files(py, paths, runs)?;
+    let s = detached(py, |keep_going| {
+        crate::field_sums::surface_sums(&files, mean_diameter, threads, keep_going)
+    })?;
+    let d = PyDict::new(py);
+    d.set_item("frames_run", array(py, s.frames.keys().copied().collect()))?;
+    d.set_item(
+        "frames",
+        array(py, s.frames.values().map(|&n| n as u64).collect()),
+    )?;
+    let cells: Vec<_> = s.grid.touched().collect();
+    d.set_item("jx", array(py, cells.iter().map(|c| c.0).collect()))?;
+    d.set_item("jy", array(py, cells.iter().map(|c| c.1).collect()))?;
+    let names = ["rows", "r2", "ax", "ay", "r_max"];
+    for (k, name) in names.iter().enumerate() {
+        d.set_item(*name, array(py, cells.iter().map(|c| c.2[k]).collect()))?;
+    }
+    Ok(d)
+}
+
+/// The field pass of one speed: raw sums per (run, ix, iz) as a dict of numpy arrays `run`,
+/// `ix`, `iz` and the slots of `field_sums::FIELD_SLOTS` (fields.py `_RAW_COLUMNS` and
+/// `OVERLAP_COLUMNS`; `n` as uint64), sorted by run, ix, iz.
+#[pyfunction]
+#[pyo3(signature = (paths, runs, mean_diameter, omega, e_x, e_z, cell, exact=true, threads=0))]
+#[allow(clippy::too_many_arguments)]
+fn field_sums<'py>(
+    py: Python<'py>,
+    paths: Vec<std::path::PathBuf>,
+    runs: Vec<i64>,
+    mean_diameter: f64,
+    omega: f64,
+    e_x: [f64; 2],
+    e_z: [f64; 2],
+    cell: f64,
+    exact: bool,
+    threads: usize,
+) -> PyResult<Bound<'py, PyDict>> {
+    use crate::field_sums::{FieldParams, FIELD_SLOTS};
+    let files = grains_files(py, paths, runs)?;
+    let params = FieldParams {
+        mean_diameter,
+        omega,
+        e_x,
+        e_z,
+        cell,
+        exact,
+    };
+    let sums = detached(py, |keep_going| {
+        crate::field_sums::field_sums(&files, &params, threads, keep_going)
+    })?;
+    let cells: Vec<(i64, i32, i32, &[f64; crate::field_sums::N_FIELD])> = sums
+        .iter()
+        .flat_map(|(&run, grid)| grid.touched().map(move |(i, j, s)| (run, i, j, s)))
+        .collect();
+    let d = PyDict::new(py);
+    d.set_item("run", array(py, cells.iter().map(|c| c.0).collect()))?;
+    d.set_item("ix", array(py, cells.iter().map(|c| c.1).collect()))?;
+    d.set_item("iz", array(py, cells.iter().map(|c| c.2).collect()))?;
+    d.set_item(
+        "n",
+        array(py, cells.iter().map(|c| c.3[0] as u64).collect()),
+    )?;
+    for (k, name) in FIELD_SLOTS.iter().enumerate().skip(1) {
+        d.set_item(*name, array(py, cells.iter().map(|c| c.3[k]).collect()))?;
+    }
+    Ok(d)
+}
+
+fn add_field_sums(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(surface_sums, m)?)?;
+    m.add_function(wrap_pyfunction!(field_sums, m)?)?;
     Ok(())
 }
