@@ -26,8 +26,15 @@ closed form). The nine overlaps are then corners K, edges seg − K − K and th
 own cell, so they add up to π r² to round-off. Only these eight primitives are summed per cell;
 numpy shifts them onto the neighbours. Each row costs four acos, no explode.
 
-Where the time goes (CPU per grain-row on the shared 2-core machine, 50 M rows of the recorder's
-zstd-1 + BYTE_STREAM_SPLIT files; benchmarks/analysis.py): decoding the nine columns ~145 ns
+Two kernels do the row-level work of both passes, with the same formulas in the same order:
+``kernel="native"`` (the default) is the compiled accumulate kernel of rust/field_sums.rs, which
+reads the Parquet files itself (projected columns, one work item per row group, partial sums
+merged in a fixed order, so its result does not depend on the number of threads);
+``kernel="polars"`` is the polars-expression reference below. They agree to the round-off of the
+summation order (tests/test_field_kernels.py). What follows the sums is shared.
+
+Where the time goes in the polars kernel (CPU per grain-row on the shared 2-core machine, 50 M
+rows of the recorder's zstd-1 + BYTE_STREAM_SPLIT files; benchmarks/analysis.py): decoding the nine columns ~145 ns
 (zstd ~95, byte-stream-split ~40; snappy files decode in ~25), the overlap expressions ~105 ns
 (four acos are only ~16 of it: polars pays ~1.5 ns per elementwise pass, so the formulas are
 written for few passes), the group_by ~3.5 ns per summed column (21 columns), the surface pass
@@ -285,6 +292,32 @@ def _surface_pass(ds: Dataset, info: SpeedInfo) -> tuple[pl.DataFrame, pl.DataFr
     return frames, grid
 
 
+def _run_of(path: Path) -> int:
+    return int(path.parent.name.split("=", 1)[1])
+
+
+def _surface_pass_native(ds: Dataset, info: SpeedInfo, threads: int
+                         ) -> tuple[pl.DataFrame, pl.DataFrame]:
+    """:func:`_surface_pass` by the compiled kernel (rust/field_sums.rs), same tables."""
+    from drumrheo import _core
+
+    files = ds.files("grains", info.rpm)
+    d = info.mean_diameter
+    out = _core.surface_sums([str(f) for f in files], [_run_of(f) for f in files], d,
+                             threads=threads)
+    frames = pl.DataFrame({"run": out["frames_run"], "frames": out["frames"]},
+                          schema={"run": pl.Int64, "frames": pl.UInt32})
+    grid = pl.DataFrame({
+        "jx": out["jx"],
+        "jy": out["jy"],
+        "area_d2": out["r2"] * (math.pi / (d * d)),
+        "ax": out["ax"],
+        "ay": out["ay"],
+        "r_max_d": out["r_max"] / d,
+    })
+    return frames, grid
+
+
 def _half_nu_surface(
     grid: pl.DataFrame, n_frames: int, alpha0_deg: float, omega: float, radius_d: float
 ) -> float | None:
@@ -341,9 +374,25 @@ def _half_nu_surface(
     return _wrap_line_angle(math.degrees(math.atan2(direction[1], direction[0])))
 
 
-def measure_surface(ds: Dataset, info: SpeedInfo) -> SpeedInfo:
-    """Fill ``info`` with frames per run, the largest radius and the measured surface angle."""
-    frames, grid = _surface_pass(ds, info)
+KERNELS = ("native", "polars")
+
+
+def _check_kernel(kernel: str) -> None:
+    if kernel not in KERNELS:
+        raise ValueError(f"kernel: expected one of {', '.join(KERNELS)}, got {kernel!r}")
+
+
+def measure_surface(ds: Dataset, info: SpeedInfo, *, kernel: str = "native", threads: int = 0
+                    ) -> SpeedInfo:
+    """Fill ``info`` with frames per run, the largest radius and the measured surface angle.
+
+    ``kernel`` does the row-level work: ``"native"`` (compiled, ``threads`` threads, 0 = all
+    cores) or ``"polars"`` (the reference expressions)."""
+    _check_kernel(kernel)
+    if kernel == "native":
+        frames, grid = _surface_pass_native(ds, info, threads)
+    else:
+        frames, grid = _surface_pass(ds, info)
     info.frames_per_run = {
         int(run): int(n) for run, n in frames.sort("run").select("run", "frames").iter_rows()
     }
@@ -487,6 +536,22 @@ def field_sums_query(lf: pl.LazyFrame, info: SpeedInfo, cell: float, *, exact: b
     )
 
 
+def _field_sums_native(files: Sequence[Path], info: SpeedInfo, cell: float, exact: bool,
+                       threads: int) -> pl.DataFrame:
+    """The collected result of :func:`field_sums_query` (columns run, ix, iz, then the raw sums),
+    by the compiled kernel of rust/field_sums.rs, sorted by run, ix, iz."""
+    from drumrheo import _core
+
+    e_x, e_z = info.basis()
+    out = _core.field_sums(
+        [str(f) for f in files], [_run_of(f) for f in files], info.mean_diameter, info.omega,
+        (float(e_x[0]), float(e_x[1])), (float(e_z[0]), float(e_z[1])), cell, exact=exact,
+        threads=threads,
+    )
+    raw = pl.DataFrame({k: out[k] for k in ("run", "ix", "iz", *_RAW_COLUMNS, *OVERLAP_COLUMNS)})
+    return raw.with_columns(pl.col("n").cast(pl.UInt32))
+
+
 def _sums_from_raw(raw: pl.DataFrame, info: SpeedInfo, exact: bool) -> pl.DataFrame:
     """SUM_COLUMNS per (run, ix, iz) from the raw sums of :func:`field_sums_query` (one row per
     cell: projections on e_x, e_z, the factor ρπ of the mass, π r²/d² of the area)."""
@@ -559,13 +624,20 @@ def accumulate(
     surface_angle_deg: float | dict[float, float] | None = None,
     nu_binning: str = "exact",
     progress: Callable[[str], None] | None = None,
+    kernel: str = "native",
+    threads: int = 0,
 ) -> CellSums:
     """Stream the grains of every complete run into per-(rpm, run, cell) sums.
 
     ``surface_angle_deg`` overrides the measured surface (one angle, or one per speed); by default
     it is measured from the data (see :func:`measure_surface`). ``nu_binning`` is ``"exact"``
     (disk–cell overlap areas) or ``"centre"`` (each grain's area in the cell of its centre).
+    ``kernel`` is ``"native"`` (the compiled kernel; ``threads`` threads, 0 = all cores; the
+    result does not depend on it) or ``"polars"`` (the reference expressions).
     """
+    _check_kernel(kernel)
+    if not (isinstance(threads, int) and 0 <= threads <= 256):
+        raise ValueError(f"threads: expected 0 (all cores) to 256, got {threads!r}")
     if nu_binning not in ("exact", "centre"):
         raise ValueError(f"nu_binning: expected 'exact' or 'centre', got {nu_binning!r}")
     exact = nu_binning == "exact"
@@ -578,7 +650,7 @@ def accumulate(
     for rpm in ds.speeds:
         if progress is not None:
             progress(f"rpm={rpm_label(rpm)}: surface")
-        info = measure_surface(ds, _speed_info(ds, rpm))
+        info = measure_surface(ds, _speed_info(ds, rpm), kernel=kernel, threads=threads)
         if surface_angle_deg is not None:
             info.surface_angle_deg = float(
                 surface_angle_deg[rpm] if isinstance(surface_angle_deg, dict)
@@ -595,14 +667,18 @@ def accumulate(
         # (~1.5k for the paper drum instead of 20 × that), which keeps them in cache (−7 % CPU
         # a row at 15 runs); memory still grows with cells only
         files = ds.files("grains", rpm)
-        raws = []
-        for run in info.runs:
-            mine = [str(f) for f in files if int(f.parent.name.split("=", 1)[1]) == run]
-            if not mine:
-                continue
-            lf = pl.scan_parquet(mine, hive_partitioning=True, hive_schema=HIVE_SCHEMA)
-            raws.append(_collect(field_sums_query(lf, info, cell, exact=exact)))
-        part = _sums_from_raw(pl.concat(raws), info, exact)
+        if kernel == "native":
+            raw = _field_sums_native(files, info, cell, exact, threads)
+        else:
+            raws = []
+            for run in info.runs:
+                mine = [str(f) for f in files if _run_of(f) == run]
+                if not mine:
+                    continue
+                lf = pl.scan_parquet(mine, hive_partitioning=True, hive_schema=HIVE_SCHEMA)
+                raws.append(_collect(field_sums_query(lf, info, cell, exact=exact)))
+            raw = pl.concat(raws)
+        part = _sums_from_raw(raw, info, exact)
         rows += int(part["n"].sum())
         tables.append(part.with_columns(pl.lit(rpm, pl.Float64).alias("rpm")))
         speeds[rpm] = info
@@ -610,7 +686,7 @@ def accumulate(
         "rpm", "run", "ix", "iz"
     )
     return CellSums(sums=sums, speeds=speeds, cell=cell, source=str(ds.root), rows=rows,
-                    extras={"nu_binning": nu_binning})
+                    extras={"nu_binning": nu_binning, "kernel": kernel})
 
 
 # --- the public entry point -------------------------------------------------------------------
@@ -666,12 +742,16 @@ def grain_scale_fields(
     surface_angle_deg: float | dict[float, float] | None = None,
     nu_binning: str = "exact",
     progress: Callable[[str], None] | None = None,
+    kernel: str = "native",
+    threads: int = 0,
 ) -> GrainScaleFields:
     """Grain-scale Eulerian fields of every speed of a dataset (PHYSICS.md §4).
 
     ``cell`` is the cell side in mean diameters; ``strain_rate_convention`` is ``"study"``
     (γ̇ = ½(∇u + ∇uᵀ), |γ̇ᵈ| = |du_x/dz|/2 in simple shear) or ``"jop"`` (no ½); cells with
     ν < ``nu_min`` or fewer than ``min_samples`` grain centres are masked for gradients.
+    ``kernel`` does the row-level work: ``"native"`` (compiled, rust/field_sums.rs; ``threads``
+    threads, 0 = all cores) or ``"polars"`` (the reference expressions); see :func:`accumulate`.
     """
     from drumrheo.tensors import fields_table
 
@@ -680,7 +760,7 @@ def grain_scale_fields(
             f"strain_rate_convention: expected 'study' or 'jop', got {strain_rate_convention!r}"
         )
     sums = accumulate(dataset, cell, surface_angle_deg=surface_angle_deg, nu_binning=nu_binning,
-                      progress=progress)
+                      progress=progress, kernel=kernel, threads=threads)
     table = fields_table(sums, convention=strain_rate_convention, nu_min=nu_min,
                          min_samples=min_samples)
     return GrainScaleFields(table, sums, strain_rate_convention, nu_min, min_samples)
