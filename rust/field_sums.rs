@@ -158,6 +158,25 @@ impl<const N: usize> CellGrid<N> {
         Ok(())
     }
 
+    /// Grows the box to cover cells imin..=imax × jmin..=jmax at once (no-op if it does).
+    fn cover(
+        &mut self,
+        imin: i32,
+        imax: i32,
+        jmin: i32,
+        jmax: i32,
+    ) -> std::result::Result<(), String> {
+        let inside = self.ni > 0
+            && imin >= self.i0
+            && jmin >= self.j0
+            && (imax as i64) < self.i0 as i64 + self.ni as i64
+            && (jmax as i64) < self.j0 as i64 + self.nj as i64;
+        if inside || imin > imax || jmin > jmax {
+            return Ok(());
+        }
+        self.grow(imin, imax, jmin, jmax)
+    }
+
     /// Merges `other` into self: `combine(mine, theirs)` for every touched cell of `other`.
     fn merge(
         &mut self,
@@ -188,15 +207,17 @@ impl<const N: usize> CellGrid<N> {
 
     /// The touched cells, (i, j, slots), i-major.
     pub fn touched(&self) -> impl Iterator<Item = (i32, i32, &[f64; N])> + '_ {
-        self.cells.iter().enumerate().filter_map(move |(k, s)| {
-            (s[0] > 0.0).then(|| {
+        self.cells
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| s[0] > 0.0)
+            .map(move |(k, s)| {
                 (
                     self.i0 + (k / self.nj) as i32,
                     self.j0 + (k % self.nj) as i32,
                     s,
                 )
             })
-        })
     }
 }
 
@@ -206,14 +227,112 @@ fn add_slots<const N: usize>(mine: &mut [f64; N], theirs: &[f64; N]) {
     }
 }
 
+/// floor(v) for |v| < 2⁵³ without a libm call (f64::floor is one unless SSE4.1 is enabled at
+/// compile time): truncation, then one down for negative non-integers. Same value as floor.
+#[inline(always)]
+fn floor_fast(v: f64) -> f64 {
+    let t = v as i64 as f64;
+    if t > v {
+        t - 1.0
+    } else {
+        t
+    }
+}
+
+/// Cell indices of rows, checked, and the box they span (filled by a first pass over a batch so
+/// that the grid is sized once per work item instead of growing as rows arrive).
+#[derive(Default)]
+struct CellIndices {
+    ij: Vec<(i32, i32)>,
+    imin: i32,
+    imax: i32,
+    jmin: i32,
+    jmax: i32,
+}
+
+impl CellIndices {
+    fn clear(&mut self) {
+        self.ij.clear();
+        (self.imin, self.imax, self.jmin, self.jmax) = (i32::MAX, i32::MIN, i32::MAX, i32::MIN);
+    }
+
+    /// Adds the cell floor(vi), floor(vj); false if either is not finite or out of range.
+    #[inline(always)]
+    fn push(&mut self, vi: f64, vj: f64) -> bool {
+        if !(vi.abs() < 1.0e9 && vj.abs() < 1.0e9) {
+            return false;
+        }
+        let (i, j) = (floor_fast(vi) as i32, floor_fast(vj) as i32);
+        self.imin = self.imin.min(i);
+        self.imax = self.imax.max(i);
+        self.jmin = self.jmin.min(j);
+        self.jmax = self.jmax.max(j);
+        self.ij.push((i, j));
+        true
+    }
+}
+
+fn stray(path: &Path, x: f64, y: f64) -> KernelError {
+    err_at(
+        path,
+        format!("column 'x'/'y': grain centre ({x}, {y}) is not finite or out of range"),
+    )
+}
+
 // --- exact disk–cell overlap ------------------------------------------------------------------
+
+/// acos u for 0 ≤ u < 1: the FreeBSD msun / fdlibm algorithm (e_acos.c, © 1993 Sun
+/// Microsystems, freely redistributable; as in the `libm` crate), error < 1 ulp. Inlined here
+/// because the libm call was the largest single cost of the overlap (~17 ns, two a row); this
+/// one is a rational function and at most one sqrt. It may differ from the platform's acos (used
+/// by polars) in the last bit, well inside the kernels' agreement tolerance.
+#[inline(always)]
+fn acos_01(u: f64) -> f64 {
+    // the constants by their bit patterns, as e_acos.c gives them (its decimals carry more
+    // digits than an f64 holds)
+    const PIO2_HI: f64 = std::f64::consts::FRAC_PI_2; // 0x3ff921fb_54442d18
+    const PIO2_LO: f64 = f64::from_bits(0x3c91_a626_3314_5c07);
+    const PS: [f64; 6] = [
+        f64::from_bits(0x3fc5_5555_5555_5555),
+        f64::from_bits(0xbfd4_d612_03eb_6f7d),
+        f64::from_bits(0x3fc9_c155_0e88_4455),
+        f64::from_bits(0xbfa4_8228_b568_8f3b),
+        f64::from_bits(0x3f49_efe0_7501_b288),
+        f64::from_bits(0x3f02_3de1_0dfd_f709),
+    ];
+    const QS: [f64; 4] = [
+        f64::from_bits(0xc003_3a27_1c8a_2d4b),
+        f64::from_bits(0x4000_2ae5_9c59_8ac8),
+        f64::from_bits(0xbfe6_066c_1b8d_0159),
+        f64::from_bits(0x3fb3_b8c5_b12e_9282),
+    ];
+    let r = |z: f64| {
+        let p = z * (PS[0] + z * (PS[1] + z * (PS[2] + z * (PS[3] + z * (PS[4] + z * PS[5])))));
+        let q = 1.0 + z * (QS[0] + z * (QS[1] + z * (QS[2] + z * QS[3])));
+        p / q
+    };
+    if u < 0.5 {
+        if u <= f64::from_bits(0x3c60_0000_0000_0000) {
+            return PIO2_HI + f64::from_bits(0x3870_0000_0000_0000);
+        }
+        PIO2_HI - (u - (PIO2_LO - u * r(u * u)))
+    } else {
+        // acos u = 2 asin √((1 − u)/2), with s split into a high part and a correction
+        let z = (1.0 - u) * 0.5;
+        let s = z.sqrt();
+        let df = f64::from_bits(s.to_bits() & 0xffff_ffff_0000_0000);
+        let c = (z - df * df) / (s + df);
+        let w = r(z) * s + c;
+        2.0 * (df + w)
+    }
+}
 
 /// g(u) = acos u − u √(1 − u²) for u = clip(h/r, 0, 1): the segment beyond an edge at distance
 /// h is r² g(u) (fields.py `_overlap_columns`). g(1) = 0 exactly, so no acos is needed there.
 #[inline]
 fn seg_g(u: f64, uu: f64) -> f64 {
     if u < 1.0 {
-        u.acos() - u * (1.0 - uu).sqrt()
+        acos_01(u) - u * (1.0 - uu).sqrt()
     } else {
         0.0
     }
@@ -310,13 +429,32 @@ fn open(path: &Path, columns: &[(&str, DataType)]) -> Result<OpenFile> {
     Ok(OpenFile { meta, mask })
 }
 
-/// Decodes one row group (projected) and hands each batch to `f`.
+/// Thread time spent in a pass, summed over work items (ns): decoding Parquet (reading,
+/// decompressing, decoding into arrays) and the row kernel (everything else in an item).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct PassTiming {
+    pub decode_ns: u64,
+    pub kernel_ns: u64,
+    pub items: u64,
+}
+
+impl PassTiming {
+    fn add(&mut self, o: PassTiming) {
+        self.decode_ns += o.decode_ns;
+        self.kernel_ns += o.kernel_ns;
+        self.items += o.items;
+    }
+}
+
+/// Decodes one row group (projected) and hands each batch to `f`; returns the timing.
 fn read_row_group(
     path: &Path,
     of: &OpenFile,
     row_group: usize,
     mut f: impl FnMut(&RecordBatch) -> Result<()>,
-) -> Result<()> {
+) -> Result<PassTiming> {
+    let start = std::time::Instant::now();
+    let mut kernel = std::time::Duration::ZERO;
     let file = File::open(path).map_err(|e| err_at(path, format!("cannot open ({e})")))?;
     let rows = of.meta.metadata().row_group(row_group).num_rows().max(1) as usize;
     let reader = ParquetRecordBatchReaderBuilder::new_with_metadata(file, of.meta.clone())
@@ -327,9 +465,16 @@ fn read_row_group(
         .map_err(|e| err_at(path, format!("row group {row_group}: {e}")))?;
     for batch in reader {
         let batch = batch.map_err(|e| err_at(path, format!("row group {row_group}: {e}")))?;
+        let t = std::time::Instant::now();
         f(&batch)?;
+        kernel += t.elapsed();
     }
-    Ok(())
+    let total = start.elapsed();
+    Ok(PassTiming {
+        decode_ns: (total - kernel).as_nanos() as u64,
+        kernel_ns: kernel.as_nanos() as u64,
+        items: 1,
+    })
 }
 
 fn column<'a, T: ArrowPrimitiveType>(
@@ -400,12 +545,14 @@ pub const SURFACE_SLOTS: usize = 5;
 pub struct SurfaceSums {
     pub frames: BTreeMap<i64, usize>,
     pub grid: CellGrid<SURFACE_SLOTS>,
+    pub timing: PassTiming,
 }
 
 struct SurfacePart {
     run: i64,
     frames: Vec<u32>,
     grid: CellGrid<SURFACE_SLOTS>,
+    timing: PassTiming,
 }
 
 fn surface_item(path: &Path, run: i64, of: &OpenFile, rg: usize, d: f64) -> Result<SurfacePart> {
@@ -413,8 +560,10 @@ fn surface_item(path: &Path, run: i64, of: &OpenFile, rg: usize, d: f64) -> Resu
         run,
         frames: Vec::new(),
         grid: CellGrid::default(),
+        timing: PassTiming::default(),
     };
-    read_row_group(path, of, rg, |batch| {
+    let mut cells = CellIndices::default();
+    part.timing = read_row_group(path, of, rg, |batch| {
         let frame = column::<UInt32Type>(path, batch, "frame")?;
         let radius = column::<Float32Type>(path, batch, "radius")?;
         let x = column::<Float64Type>(path, batch, "x")?;
@@ -426,10 +575,18 @@ fn surface_item(path: &Path, run: i64, of: &OpenFile, rg: usize, d: f64) -> Resu
                 last = Some(f);
             }
         }
+        cells.clear();
         for k in 0..x.len() {
+            // fields.py: floor(x / d + 0.5)
+            if !cells.push(x[k] / d + 0.5, y[k] / d + 0.5) {
+                return Err(stray(path, x[k], y[k]));
+            }
+        }
+        part.grid
+            .cover(cells.imin, cells.imax, cells.jmin, cells.jmax)
+            .map_err(|e| err_at(path, e))?;
+        for (k, &(jx, jy)) in cells.ij.iter().enumerate() {
             let (xk, yk) = (x[k], y[k]);
-            let jx = cell_index(xk / d, path, xk, yk)?;
-            let jy = cell_index(yk / d, path, xk, yk)?;
             let rf = radius[k];
             let r = rf as f64;
             let r2 = r * r;
@@ -438,27 +595,13 @@ fn surface_item(path: &Path, run: i64, of: &OpenFile, rg: usize, d: f64) -> Resu
             s[1] += r2;
             s[2] += r2 * xk;
             s[3] += r2 * yk;
-            s[4] = s[4].max(rf as f64);
+            s[4] = s[4].max(r);
         }
         Ok(())
     })?;
     part.frames.sort_unstable();
     part.frames.dedup();
     Ok(part)
-}
-
-/// floor(v + 0.5) as a cell index, or an error naming the grain's position.
-#[inline]
-fn cell_index(v: f64, path: &Path, x: f64, y: f64) -> Result<i32> {
-    let f = (v + 0.5).floor();
-    if f.abs() < 1.0e9 {
-        Ok(f as i32)
-    } else {
-        Err(err_at(
-            path,
-            format!("column 'x'/'y': grain centre ({x}, {y}) is not finite or out of range"),
-        ))
-    }
 }
 
 /// The surface pass (fields.py `_surface_pass`): columns frame, radius, x, y.
@@ -486,6 +629,7 @@ pub fn surface_sums(
         threads,
         |(k, rg)| surface_item(&files[k].path, files[k].run, &opened[k], rg, mean_diameter),
         |part| {
+            out.timing.add(part.timing);
             frames.entry(part.run).or_default().extend(part.frames);
             out.grid
                 .merge(&part.grid, |m, t| {
@@ -539,14 +683,24 @@ pub struct FieldParams {
     pub exact: bool,
 }
 
-/// Raw sums per (run, ix, iz).
-pub type FieldSums = BTreeMap<i64, CellGrid<N_FIELD>>;
+/// Raw sums per (run, ix, iz), and the pass's timing.
+#[derive(Debug, Clone, Default)]
+pub struct FieldSums {
+    pub runs: BTreeMap<i64, CellGrid<N_FIELD>>,
+    pub timing: PassTiming,
+}
 
-fn field_item(path: &Path, of: &OpenFile, rg: usize, p: &FieldParams) -> Result<CellGrid<N_FIELD>> {
+fn field_item(
+    path: &Path,
+    of: &OpenFile,
+    rg: usize,
+    p: &FieldParams,
+) -> Result<(CellGrid<N_FIELD>, PassTiming)> {
     let mut grid = CellGrid::default();
     let (d, om, cell) = (p.mean_diameter, p.omega, p.cell);
     let ([ex0, ex1], [ez0, ez1]) = (p.e_x, p.e_z);
-    read_row_group(path, of, rg, |batch| {
+    let mut cells = CellIndices::default();
+    let timing = read_row_group(path, of, rg, |batch| {
         let radius = column::<Float32Type>(path, batch, "radius")?;
         let x = column::<Float64Type>(path, batch, "x")?;
         let y = column::<Float64Type>(path, batch, "y")?;
@@ -556,31 +710,28 @@ fn field_item(path: &Path, of: &OpenFile, rg: usize, p: &FieldParams) -> Result<
         let sxy = column::<Float64Type>(path, batch, "sxy")?;
         let syx = column::<Float64Type>(path, batch, "syx")?;
         let syy = column::<Float64Type>(path, batch, "syy")?;
-        let n = x.len();
-        for k in 0..n {
+        // rotation into the analysis frame (lengths in d) and cell assignment, as fields.py:
+        // x_d = (x e_x0 + y e_x1) / d, ix = floor(x_d / cell + 0.5)
+        let rotate = |k: usize| ((x[k] * ex0 + y[k] * ex1) / d, (x[k] * ez0 + y[k] * ez1) / d);
+        cells.clear();
+        for k in 0..x.len() {
+            let (x_d, z_d) = rotate(k);
+            if !cells.push(x_d / cell + 0.5, z_d / cell + 0.5) {
+                return Err(stray(path, x[k], y[k]));
+            }
+        }
+        grid.cover(cells.imin, cells.imax, cells.jmin, cells.jmax)
+            .map_err(|e| err_at(path, e))?;
+        for (k, &(ix, iz)) in cells.ij.iter().enumerate() {
             let (xk, yk, vxk, vyk) = (x[k], y[k], vx[k], vy[k]);
             let r = radius[k] as f64;
-            let x_d = (xk * ex0 + yk * ex1) / d;
-            let z_d = (xk * ez0 + yk * ez1) / d;
-            let ixf = (x_d / cell + 0.5).floor();
-            let izf = (z_d / cell + 0.5).floor();
-            if !(ixf.abs() < 1.0e9 && izf.abs() < 1.0e9) {
-                return Err(err_at(
-                    path,
-                    format!(
-                        "column 'x'/'y': grain centre ({xk}, {yk}) is not finite or out of range"
-                    ),
-                ));
-            }
             let r2 = r * r;
             // drum frame: v − Ω ẑ × x = (vx + Ω y, vy − Ω x)
             let wx = vxk + om * yk;
             let wy = vyk - om * xk;
             let r2_wx = r2 * wx;
             let r2_wy = r2 * wy;
-            let s = grid
-                .at(ixf as i32, izf as i32)
-                .map_err(|e| err_at(path, e))?;
+            let s = grid.at(ix, iz).map_err(|e| err_at(path, e))?;
             s[0] += 1.0;
             s[1] += r2;
             s[2] += r2_wx;
@@ -595,7 +746,8 @@ fn field_item(path: &Path, of: &OpenFile, rg: usize, p: &FieldParams) -> Result<
             s[11] += syx[k];
             s[12] += syy[k];
             if p.exact {
-                let prim = overlap_primitives(x_d, z_d, r / d, ixf, izf, cell);
+                let (x_d, z_d) = rotate(k);
+                let prim = overlap_primitives(x_d, z_d, r / d, ix as f64, iz as f64, cell);
                 for (a, v) in s[13..].iter_mut().zip(prim) {
                     *a += v;
                 }
@@ -603,7 +755,7 @@ fn field_item(path: &Path, of: &OpenFile, rg: usize, p: &FieldParams) -> Result<
         }
         Ok(())
     })?;
-    Ok(grid)
+    Ok((grid, timing))
 }
 
 /// The field pass (fields.py `field_sums_query`): columns radius, x, y, vx, vy, sxx, sxy, syx,
@@ -636,7 +788,7 @@ pub fn field_sums(
     ];
     let opened = open_all(files, &columns, threads)?;
     let items = work_items(&opened);
-    let mut out = FieldSums::new();
+    let mut out = FieldSums::default();
     for_each_in_order(
         &items,
         threads,
@@ -646,8 +798,10 @@ pub fn field_sums(
                 field_item(&files[k].path, &opened[k], rg, params)?,
             ))
         },
-        |(run, grid)| {
-            out.entry(run)
+        |(run, (grid, timing))| {
+            out.timing.add(timing);
+            out.runs
+                .entry(run)
                 .or_default()
                 .merge(&grid, add_slots)
                 .map_err(KernelError)
@@ -701,6 +855,46 @@ mod tests {
         let areas = overlap_areas(&overlap_primitives(0.5 - 1e-12, 0.1, r, 0.0, 0.0, 1.0), r);
         assert!((areas[4] - PI * r * r / 2.0).abs() < 1e-9);
         assert!((areas[7] - PI * r * r / 2.0).abs() < 1e-9);
+    }
+
+    /// The inlined acos against the platform's, on a dense sample of [0, 1): within 1 ulp.
+    #[test]
+    fn acos_01_matches_the_platform_acos() {
+        let n = 1_000_000;
+        let mut worst = 0u64;
+        for k in 0..n {
+            for u in [
+                k as f64 / n as f64,
+                (k as f64 + 0.5) / n as f64,
+                1.0 - 1e-9 * k as f64,
+            ] {
+                if !(0.0..1.0).contains(&u) {
+                    continue;
+                }
+                let (a, b) = (acos_01(u), u.acos());
+                worst = worst.max(a.to_bits().abs_diff(b.to_bits()));
+            }
+        }
+        assert!(worst <= 1, "worst {worst} ulp");
+        assert_eq!(acos_01(0.0), 0.0_f64.acos());
+    }
+
+    #[test]
+    fn floor_fast_is_floor() {
+        for v in [
+            -2.5,
+            -2.0,
+            -1e-300,
+            -0.0,
+            0.0,
+            0.3,
+            1.0,
+            7.999_999_999,
+            -7.000_000_001,
+            1e15,
+        ] {
+            assert_eq!(floor_fast(v), v.floor(), "{v}");
+        }
     }
 
     #[test]

@@ -494,6 +494,7 @@ fn surface_sums<'py>(
     for (k, name) in names.iter().enumerate() {
         d.set_item(*name, array(py, cells.iter().map(|c| c.2[k]).collect()))?;
     }
+    d.set_item("timing", timing_dict(py, &s.timing)?)?;
     Ok(d)
 }
 
@@ -529,6 +530,7 @@ fn field_sums<'py>(
         crate::field_sums::field_sums(&files, &params, threads, keep_going)
     })?;
     let cells: Vec<(i64, i32, i32, &[f64; crate::field_sums::N_FIELD])> = sums
+        .runs
         .iter()
         .flat_map(|(&run, grid)| grid.touched().map(move |(i, j, s)| (run, i, j, s)))
         .collect();
@@ -543,6 +545,19 @@ fn field_sums<'py>(
     for (k, name) in FIELD_SLOTS.iter().enumerate().skip(1) {
         d.set_item(*name, array(py, cells.iter().map(|c| c.3[k]).collect()))?;
     }
+    d.set_item("timing", timing_dict(py, &sums.timing)?)?;
+    Ok(d)
+}
+
+/// Thread time of a pass: decode and kernel seconds, work items.
+fn timing_dict<'py>(
+    py: Python<'py>,
+    t: &crate::field_sums::PassTiming,
+) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("decode_s", t.decode_ns as f64 * 1e-9)?;
+    d.set_item("kernel_s", t.kernel_ns as f64 * 1e-9)?;
+    d.set_item("items", t.items)?;
     Ok(d)
 }
 

@@ -54,3 +54,20 @@ class World:
     def stats(self) -> dict[str, Any]: ...
     def grains(self) -> dict[str, np.ndarray]: ...
     def contacts(self) -> dict[str, np.ndarray]: ...
+
+# the analysis' accumulate kernel (rust/field_sums.rs); wrapped by drumrheo.fields. Both return
+# numpy arrays by name, and "timing": {"decode_s": float, "kernel_s": float, "items": int}.
+def surface_sums(
+    paths: list[str], runs: list[int], mean_diameter: float, threads: int = 0
+) -> dict[str, Any]: ...
+def field_sums(
+    paths: list[str],
+    runs: list[int],
+    mean_diameter: float,
+    omega: float,
+    e_x: tuple[float, float],
+    e_z: tuple[float, float],
+    cell: float,
+    exact: bool = True,
+    threads: int = 0,
+) -> dict[str, Any]: ...
