@@ -1,0 +1,239 @@
+"""The compiled accumulate kernel (rust/field_sums.rs, ``kernel="native"``, the default) against
+the polars-expression reference (``kernel="polars"``), and its independence of the thread count.
+
+Both kernels evaluate the same per-row formulas; the per-row values can still differ by an ulp
+(polars turns a division by a literal into a multiplication by its reciprocal) and the sums by
+the round-off of the summation order. Hence the tolerance: raw sums (what the kernels return)
+agree to 1e-12 of the column's largest magnitude, cell keys and counts exactly; the surface angle
+to 1e-9°. The native result itself does not depend on the number of threads: it is bit-identical
+(work items are summed from zero and merged in a fixed order).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from drumrheo import _core
+from drumrheo import synthetic as sy
+from drumrheo.dataset import open_dataset
+from drumrheo.errors import DatasetError
+from drumrheo.fields import (
+    _RAW_COLUMNS,
+    OVERLAP_COLUMNS,
+    SUM_COLUMNS,
+    _field_sums_native,
+    _speed_info,
+    _surface_pass,
+    _surface_pass_native,
+    accumulate,
+    field_sums_query,
+    grain_scale_fields,
+    measure_surface,
+)
+from drumrheo.tensors import FIELD_COLUMNS
+
+RTOL = 1e-12
+
+
+def _close(a: np.ndarray, b: np.ndarray, rtol: float = RTOL) -> None:
+    scale = float(np.max(np.abs(a))) if a.size else 0.0
+    np.testing.assert_allclose(b, a, rtol=rtol, atol=rtol * scale)
+
+
+def _jittered(root: Path, *, runs: int = 2, n_frames: int = 3, parts: int = 2,
+              speeds: tuple[float, ...] = (6.0, -2.5)) -> Path:
+    """Polydisperse grains jittered off a lattice, random velocities and moments: no grain sits
+    on a cell edge by construction, every overlap primitive is exercised."""
+    rng = np.random.default_rng(7)
+
+    def fn(x, z, rpm, run, frame):  # type: ignore[no-untyped-def]
+        n = len(x)
+        return {"X": x + rng.uniform(-0.3, 0.3, n), "Z": z + rng.uniform(-0.3, 0.3, n),
+                "radius_d": rng.uniform(0.4, 0.6, n), "ux": rng.normal(0, 0.01, n),
+                "uz": rng.normal(0, 0.01, n),
+                "s_ab": {k: rng.normal(0, 1e-3, n) for k in ("xx", "xz", "zx", "zz")}}
+
+    return sy.write_lattice_dataset(root, fn, runs=runs, n_frames=n_frames, parts=parts,
+                                    speeds=speeds)
+
+
+@pytest.fixture(scope="module")
+def jittered(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return _jittered(tmp_path_factory.mktemp("kern") / "ds")
+
+
+@pytest.fixture(scope="module")
+def flowing(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return sy.write_flowing_drum(tmp_path_factory.mktemp("flow") / "ds", runs=3, n_frames=2)
+
+
+@pytest.mark.parametrize("cell", [1.0, 1.5])
+@pytest.mark.parametrize("exact", [True, False])
+def test_raw_sums_agree_with_polars(jittered: Path, cell: float, exact: bool) -> None:
+    ds = open_dataset(jittered)
+    for rpm in ds.speeds:
+        info = measure_surface(ds, _speed_info(ds, rpm), kernel="polars")
+        files = ds.files("grains", rpm)
+        ref = field_sums_query(ds.scan("grains", rpm), info, cell, exact=exact)  # type: ignore[arg-type]
+        ref = ref.collect()
+        if "key" in ref.columns:  # decode the single group key as fields._sums_from_raw does
+            half, bits = 1 << 20, 21
+            key = pl.col("key")
+            ref = ref.with_columns(
+                (key // (1 << (2 * bits))).alias("run"),
+                ((key // (1 << bits)) % (1 << bits) - half).cast(pl.Int32).alias("ix"),
+                (key % (1 << bits) - half).cast(pl.Int32).alias("iz"),
+            )
+        ref = ref.sort("run", "ix", "iz")
+        nat = _field_sums_native(files, info, cell, exact, threads=2)
+        assert nat.height == ref.height > 100
+        for k in ("run", "ix", "iz", "n"):
+            assert nat[k].to_list() == ref[k].to_list(), k
+        for k in _RAW_COLUMNS[1:] + (OVERLAP_COLUMNS if exact else ()):
+            _close(ref[k].to_numpy(), nat[k].to_numpy())
+        if not exact:
+            assert all((nat[k] == 0).all() for k in OVERLAP_COLUMNS)
+
+
+def test_surface_pass_agrees_with_polars(jittered: Path) -> None:
+    ds = open_dataset(jittered)
+    for rpm in ds.speeds:
+        info = _speed_info(ds, rpm)
+        f_ref, g_ref = _surface_pass(ds, info)
+        f_nat, g_nat = _surface_pass_native(ds, info, threads=2)
+        assert f_nat.sort("run").rows() == f_ref.sort("run").rows()
+        g_ref = g_ref.sort("jx", "jy")
+        g_nat = g_nat.sort("jx", "jy")
+        assert g_nat["jx"].to_list() == g_ref["jx"].to_list()
+        assert g_nat["jy"].to_list() == g_ref["jy"].to_list()
+        for k in ("area_d2", "ax", "ay", "r_max_d"):
+            _close(g_ref[k].to_numpy(), g_nat[k].to_numpy(), rtol=1e-14)
+        a = measure_surface(ds, _speed_info(ds, rpm), kernel="polars")
+        b = measure_surface(ds, _speed_info(ds, rpm), kernel="native")
+        assert b.surface_angle_deg == pytest.approx(a.surface_angle_deg, abs=1e-9)
+        assert b.frames_per_run == a.frames_per_run
+        assert b.extent_d == a.extent_d
+
+
+def test_fields_agree_with_polars(flowing: Path) -> None:
+    """End to end (sums, then the shared derived quantities): the same table. Derived columns
+    (gradients, ratios) amplify the round-off, hence 1e-9 of each column's magnitude."""
+    a = grain_scale_fields(flowing, kernel="polars")
+    b = grain_scale_fields(flowing)  # native is the default
+    assert b.sums.extras["kernel"] == "native" and a.sums.extras["kernel"] == "polars"
+    assert a.sums.sums.select("rpm", "run", "ix", "iz", "n").equals(
+        b.sums.sums.select("rpm", "run", "ix", "iz", "n"))
+    for k in SUM_COLUMNS[1:]:
+        _close(a.sums.sums[k].to_numpy(), b.sums.sums[k].to_numpy(), rtol=1e-11)
+    assert a.fields.columns == b.fields.columns == list(FIELD_COLUMNS)
+    for k in FIELD_COLUMNS:
+        x, y = a.fields[k].to_numpy(), b.fields[k].to_numpy()
+        assert np.array_equal(np.isnan(x), np.isnan(y)), k
+        ok = ~np.isnan(x)
+        _close(x[ok], y[ok], rtol=1e-9)
+
+
+def _many_row_groups(root: Path) -> Path:
+    """Two runs of 3 part files each, row groups of 2 frames: 12+ work items."""
+    drum = sy.SyntheticDrum()
+    x0, z0 = sy.half_drum_lattice(drum.radius_d, kind="hex", spacing_d=1.0)
+    n = len(x0)
+    rng = np.random.default_rng(3)
+    for run in range(2):
+        frames = []
+        for k in range(12):
+            g = sy.grains_from_analysis(
+                x0 + rng.normal(0, 0.05, n), z0 + rng.normal(0, 0.05, n), drum=drum,
+                surface_angle_deg=22.0, omega=sy.omega_of(6.0),
+                radius_d=rng.uniform(0.45, 0.55, n), ux=rng.normal(0, 0.01, n),
+                s_ab={"xz": rng.normal(0, 1e-3, n)})
+            frames.append((k, g))
+        sy.write_run(root, drum, 6.0, run, frames, n_frames=12, parts=3,
+                     parquet_options={"row_group_size": 2 * n})
+    sy.write_config(root, drum, [6.0], 2, 12)
+    return root
+
+
+def test_native_is_bit_identical_whatever_the_threads(tmp_path: Path) -> None:
+    root = _many_row_groups(tmp_path / "ds")
+    assert pq.ParquetFile(next((root / "grains").rglob("*.parquet"))).num_row_groups >= 2
+    one = accumulate(root, threads=1)
+    two = accumulate(root, threads=2)
+    three = accumulate(root, threads=3)
+    assert one.sums.equals(two.sums) and one.sums.equals(three.sums)
+    assert one.speeds[6.0].surface_angle_deg == two.speeds[6.0].surface_angle_deg
+    f1 = grain_scale_fields(root, threads=1).fields
+    f2 = grain_scale_fields(root, threads=2).fields
+    assert f1.equals(f2, null_equal=True)
+
+
+def test_kernel_and_threads_are_checked(jittered: Path) -> None:
+    with pytest.raises(ValueError, match="kernel"):
+        grain_scale_fields(jittered, kernel="numba")
+    with pytest.raises(ValueError, match="threads"):
+        accumulate(jittered, threads=-1)
+
+
+# --- errors: one line, naming the file and the column -----------------------------------------
+
+
+def _foreign(path: Path, drop: str | None = None, retype: str | None = None) -> Path:
+    n = 10
+    cols = {c: np.linspace(0.0, 1e-3, n) for c in ("x", "y", "vx", "vy", "sxx", "sxy", "syx",
+                                                    "syy")}
+    table = pa.table({"frame": pa.array(np.zeros(n, np.uint32)),
+                      "radius": pa.array(np.full(n, 1e-3, np.float32)), **cols})
+    if drop:
+        table = table.drop_columns([drop])
+    if retype:
+        table = table.set_column(table.schema.get_field_index(retype), retype,
+                                 pa.array(np.zeros(n, np.float32)))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    pq.write_table(table, path)
+    return path
+
+
+def _native(path: Path) -> None:
+    _core.field_sums([str(path)], [0], 3e-3, 0.6, (1.0, 0.0), (0.0, 1.0), 1.0)
+
+
+def test_missing_column_names_file_and_column(tmp_path: Path) -> None:
+    path = _foreign(tmp_path / "a.parquet", drop="vy")
+    with pytest.raises(DatasetError, match=r"a\.parquet: no column 'vy'") as err:
+        _native(path)
+    assert "\n" not in str(err.value)
+    with pytest.raises(DatasetError, match=r"a\.parquet: no column 'vy'"):
+        _core.field_sums([str(path)], [0], 3e-3, 0.0, (1.0, 0.0), (0.0, 1.0), 1.0, threads=1)
+    # the surface pass needs only frame, radius, x, y: this file is fine for it
+    assert _core.surface_sums([str(path)], [0], 3e-3)["frames"].tolist() == [1]
+
+
+def test_wrong_type_and_corrupt_file(tmp_path: Path) -> None:
+    path = _foreign(tmp_path / "b.parquet", retype="x")
+    with pytest.raises(DatasetError, match=r"b\.parquet: column 'x' has type Float32, "
+                                           r"expected Float64"):
+        _native(path)
+    bad = tmp_path / "c.parquet"
+    bad.write_bytes(_foreign(tmp_path / "d.parquet").read_bytes()[:-40])
+    with pytest.raises(DatasetError, match=r"c\.parquet: not a readable Parquet file") as err:
+        _native(bad)
+    assert "\n" not in str(err.value)
+    with pytest.raises(DatasetError, match="cannot open"):
+        _native(tmp_path / "missing.parquet")
+
+
+def test_stray_grain_is_a_clear_error(tmp_path: Path) -> None:
+    path = _foreign(tmp_path / "e.parquet")
+    t = pq.read_table(path)
+    x = t["x"].to_numpy().copy()
+    x[3] = math.nan
+    pq.write_table(t.set_column(t.schema.get_field_index("x"), "x", pa.array(x)), path)
+    with pytest.raises(DatasetError, match=r"e\.parquet: column 'x'/'y': grain centre"):
+        _native(path)
