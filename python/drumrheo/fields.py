@@ -33,16 +33,16 @@ merged in a fixed order, so its result does not depend on the number of threads)
 ``kernel="polars"`` is the polars-expression reference below. They agree to the round-off of the
 summation order (tests/test_field_kernels.py). What follows the sums is shared.
 
-Where the time goes in the polars kernel (CPU per grain-row on the shared 2-core machine, 50 M
-rows of the recorder's zstd-1 + BYTE_STREAM_SPLIT files; benchmarks/analysis.py): decoding the nine columns ~145 ns
-(zstd ~95, byte-stream-split ~40; snappy files decode in ~25), the overlap expressions ~105 ns
-(four acos are only ~16 of it: polars pays ~1.5 ns per elementwise pass, so the formulas are
-written for few passes), the group_by ~3.5 ns per summed column (21 columns), the surface pass
-~65 ns (it decodes x, y, radius once more: the field pass needs its angle). Hence: the field
-pass sums lab-frame components with weight r² and projects them onto e_x, e_z per *cell*
+Where the time goes in the polars kernel (CPU per grain-row on the shared 2-core machine, 50 M rows
+of the recorder's zstd-1 + BYTE_STREAM_SPLIT files; benchmarks/analysis.py): decoding the nine
+columns ~145 ns (zstd ~95, byte-stream-split ~40; snappy files decode in ~25), the overlap
+expressions ~105 ns (four acos are only ~16 of it: polars pays ~1.5 ns per elementwise pass, so the
+formulas are written for few passes), the group_by ~3.5 ns per summed column (21 columns), the
+surface pass ~65 ns (it decodes x, y, radius once more: the field pass needs its angle). Hence: the
+field pass sums lab-frame components with weight r² and projects them onto e_x, e_z per *cell*
 afterwards (linear, so the same sums to round-off) instead of per row; cells are grouped on one
-Int64 key, which polars hashes ~2× faster than three key columns; one query per run keeps the
-group tables small enough for the cache.
+Int64 key, which polars hashes ~2× faster than three key columns; one query per run keeps the group
+tables small enough for the cache.
 """
 
 from __future__ import annotations
