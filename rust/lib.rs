@@ -6,14 +6,18 @@
 //! feature so `cargo test` needs no Python.
 
 pub mod broad_phase;
+pub mod cell_grid;
 pub mod config;
 pub mod field_sums;
 pub mod grains;
+pub mod overlap;
 pub mod packing;
 pub mod protocol;
 #[cfg(feature = "python")]
 mod python;
 pub mod recorder;
+pub mod row_group_columns;
+mod simd;
 pub mod snapshot;
 pub mod solver;
 pub mod walls;

@@ -469,17 +469,19 @@ fn detached<T: Send>(
 /// a dict of numpy arrays, `frames_run`/`frames` (distinct frames per run) and the lab grid of
 /// side `mean_diameter`: `jx`, `jy`, `rows`, `r2`, `ax`, `ay`, `r_max` (SI units).
 #[pyfunction]
-#[pyo3(signature = (paths, runs, mean_diameter, threads=0))]
+#[pyo3(signature = (paths, runs, mean_diameter, threads=0, decoder="auto"))]
 fn surface_sums<'py>(
     py: Python<'py>,
     paths: Vec<std::path::PathBuf>,
     runs: Vec<i64>,
     mean_diameter: f64,
     threads: usize,
+    decoder: &str,
 ) -> PyResult<Bound<'py, PyDict>> {
     let files = grains_files(py, paths, runs)?;
+    let choice = decoder_choice(decoder)?;
     let s = detached(py, |keep_going| {
-        crate::field_sums::surface_sums(&files, mean_diameter, threads, keep_going)
+        crate::field_sums::surface_sums(&files, mean_diameter, threads, choice, keep_going)
     })?;
     let d = PyDict::new(py);
     d.set_item("frames_run", array(py, s.frames.keys().copied().collect()))?;
@@ -502,7 +504,9 @@ fn surface_sums<'py>(
 /// `ix`, `iz` and the slots of `field_sums::FIELD_SLOTS` (fields.py `_RAW_COLUMNS` and
 /// `OVERLAP_COLUMNS`; `n` as uint64), sorted by run, ix, iz.
 #[pyfunction]
-#[pyo3(signature = (paths, runs, mean_diameter, omega, e_x, e_z, cell, exact=true, threads=0))]
+#[pyo3(signature = (
+    paths, runs, mean_diameter, omega, e_x, e_z, cell, exact=true, threads=0, decoder="auto"
+))]
 #[allow(clippy::too_many_arguments)]
 fn field_sums<'py>(
     py: Python<'py>,
@@ -515,9 +519,11 @@ fn field_sums<'py>(
     cell: f64,
     exact: bool,
     threads: usize,
+    decoder: &str,
 ) -> PyResult<Bound<'py, PyDict>> {
     use crate::field_sums::{FieldParams, FIELD_SLOTS};
     let files = grains_files(py, paths, runs)?;
+    let choice = decoder_choice(decoder)?;
     let params = FieldParams {
         mean_diameter,
         omega,
@@ -527,7 +533,7 @@ fn field_sums<'py>(
         exact,
     };
     let sums = detached(py, |keep_going| {
-        crate::field_sums::field_sums(&files, &params, threads, keep_going)
+        crate::field_sums::field_sums(&files, &params, threads, choice, keep_going)
     })?;
     let cells: Vec<(i64, i32, i32, &[f64; crate::field_sums::N_FIELD])> = sums
         .runs
@@ -549,7 +555,7 @@ fn field_sums<'py>(
     Ok(d)
 }
 
-/// Thread time of a pass: decode and kernel seconds, work items.
+/// CPU time of a pass: decode and kernel seconds, work items (and those read by arrow-rs).
 fn timing_dict<'py>(
     py: Python<'py>,
     t: &crate::field_sums::PassTiming,
@@ -558,7 +564,21 @@ fn timing_dict<'py>(
     d.set_item("decode_s", t.decode_ns as f64 * 1e-9)?;
     d.set_item("kernel_s", t.kernel_ns as f64 * 1e-9)?;
     d.set_item("items", t.items)?;
+    d.set_item("arrow_items", t.arrow_items)?;
     Ok(d)
+}
+
+/// `decoder`: "auto" (the kernel's page decoder where it applies) or "arrow" (arrow-rs' reader
+/// everywhere, the reference the tests compare it with).
+fn decoder_choice(decoder: &str) -> PyResult<crate::field_sums::DecoderChoice> {
+    use crate::field_sums::DecoderChoice;
+    match decoder {
+        "auto" => Ok(DecoderChoice::Auto),
+        "arrow" => Ok(DecoderChoice::Arrow),
+        other => Err(pyo3::exceptions::PyValueError::new_err(format!(
+            "decoder: expected 'auto' or 'arrow', got {other:?}"
+        ))),
+    }
 }
 
 fn add_field_sums(m: &Bound<'_, PyModule>) -> PyResult<()> {
