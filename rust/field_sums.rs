@@ -32,7 +32,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::fmt;
 use std::fs::File;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
+use std::sync::Mutex;
 
 use rayon::prelude::*;
 
@@ -208,7 +208,7 @@ fn read_item(
 ) -> Result<PassTiming> {
     let start = thread_cpu_ns();
     let mut kernel = 0;
-    let file = Arc::new(File::open(path).map_err(|e| err_at(path, format!("cannot open ({e})")))?);
+    let file = File::open(path).map_err(|e| err_at(path, format!("cannot open ({e})")))?;
     let decoder = match choice {
         DecoderChoice::Auto => pf.decoder_of(row_group),
         DecoderChoice::Arrow => Decoder::Arrow,

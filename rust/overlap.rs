@@ -105,6 +105,11 @@ fn edge_distances(x: f64, z: f64, ixf: f64, izf: f64, cell: f64) -> [f64; 4] {
 /// cell coordinates squared, of a disk of radius `r` centred at (x, z) in the cell whose float
 /// indices are (ixf, izf) on a grid of side `cell`. Same operations, same order as fields.py.
 pub fn overlap_primitives(x: f64, z: f64, r: f64, ixf: f64, izf: f64, cell: f64) -> [f64; 8] {
+    primitives(x, z, r, ixf, izf, cell)
+}
+
+#[inline(always)]
+fn primitives(x: f64, z: f64, r: f64, ixf: f64, izf: f64, cell: f64) -> [f64; 8] {
     let h = edge_distances(x, z, ixf, izf, cell);
     let r2 = r * r;
     let mut u = [0.0; 4];
@@ -161,6 +166,10 @@ pub struct Disks<'a> {
 pub struct ChunkPrimitives {
     pub prim: [Vec<f64>; 8],
     far: Vec<bool>,
+    /// the disks that reach a far edge: their rows, inputs and primitives
+    far_rows: Vec<usize>,
+    far_in: [Vec<f64>; 5],
+    far_prim: [Vec<f64>; 8],
 }
 
 // `overlap_primitives` of every disk of `d` (cell side `cell`), into `out.prim`.
@@ -205,13 +214,34 @@ fn overlap_chunk_generic(d: &Disks<'_>, cell: f64, out: &mut ChunkPrimitives) {
         // a far edge is in reach exactly when its u = clip(h/r, 0, 1) would be < 1
         far[k] = fx < rk || fz < rk;
     }
-    // 2. the disks that reach a far edge: the reference
-    for k in 0..n {
-        if out.far[k] {
-            let p = overlap_primitives(x[k], z[k], r[k], ix[k] as f64, iz[k] as f64, cell);
-            for (dst, v) in out.prim.iter_mut().zip(p) {
-                dst[k] = v;
-            }
+    // 2. the disks that reach a far edge: all four edges, the reference's formulas, in a loop
+    // over just these disks (gathered), which vectorizes too
+    out.far_rows.clear();
+    out.far_rows.extend((0..n).filter(|&k| out.far[k]));
+    let m = out.far_rows.len();
+    for v in out.far_in.iter_mut().chain(&mut out.far_prim) {
+        v.resize(m, 0.0);
+    }
+    {
+        let [fx, fz, fr, fi, fj] = &mut out.far_in;
+        for (q, &k) in out.far_rows.iter().enumerate() {
+            (fx[q], fz[q], fr[q]) = (x[k], z[k], r[k]);
+            (fi[q], fj[q]) = (ix[k] as f64, iz[k] as f64);
+        }
+    }
+    let [fx, fz, fr, fi, fj] = &out.far_in;
+    let (fx, fz, fr, fi, fj) = (&fx[..m], &fz[..m], &fr[..m], &fi[..m], &fj[..m]);
+    let [p0, p1, p2, p3, p4, p5, p6, p7] = &mut out.far_prim;
+    let (p0, p1, p2, p3) = (&mut p0[..m], &mut p1[..m], &mut p2[..m], &mut p3[..m]);
+    let (p4, p5, p6, p7) = (&mut p4[..m], &mut p5[..m], &mut p6[..m], &mut p7[..m]);
+    for q in 0..m {
+        let p = primitives(fx[q], fz[q], fr[q], fi[q], fj[q], cell);
+        (p0[q], p1[q], p2[q], p3[q]) = (p[0], p[1], p[2], p[3]);
+        (p4[q], p5[q], p6[q], p7[q]) = (p[4], p[5], p[6], p[7]);
+    }
+    for (q, &k) in out.far_rows.iter().enumerate() {
+        for (dst, src) in out.prim.iter_mut().zip(&out.far_prim) {
+            dst[k] = src[q];
         }
     }
 }

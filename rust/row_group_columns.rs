@@ -28,12 +28,15 @@ use arrow_array::cast::AsArray;
 use arrow_array::types::{Float32Type, Float64Type, UInt32Type};
 use arrow_array::{Array, ArrowPrimitiveType, RecordBatch};
 use arrow_schema::DataType;
+use bytes::Bytes;
 use parquet::arrow::arrow_reader::{
     ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReaderBuilder,
 };
 use parquet::arrow::ProjectionMask;
 use parquet::basic::{Encoding, Type as PhysicalType};
 use parquet::column::page::{Page, PageReader};
+use parquet::errors::ParquetError;
+use parquet::file::reader::{ChunkReader, Length};
 use parquet::file::serialized_reader::SerializedPageReader;
 
 /// Rows per chunk: 16 Ki rows of the field pass' nine columns are ~1.1 MiB, inside L2.
@@ -225,7 +228,7 @@ impl ProjectedFile {
     /// at most `CHUNK_ROWS` rows, calling `f` on each. Errors name the column and row group.
     pub fn read_row_group(
         &self,
-        file: &Arc<File>,
+        file: &File,
         row_group: usize,
         decoder: Decoder,
         mut f: impl FnMut(&Chunk) -> Result<(), String>,
@@ -236,11 +239,13 @@ impl ProjectedFile {
         let mut chunk = Chunk::new(&self.specs);
         match decoder {
             Decoder::Pages => {
+                let window = Arc::new(self.map_row_group(file, row_group)?);
                 let mut cursors = Vec::with_capacity(self.specs.len());
                 for (spec, &leaf) in self.specs.iter().zip(&self.leaves) {
                     let chunk_meta = rg.column(leaf);
-                    let pages = SerializedPageReader::new(Arc::clone(file), chunk_meta, rows, None)
-                        .map_err(|e| format!("row group {row_group}: {e}"))?;
+                    let pages =
+                        SerializedPageReader::new(Arc::clone(&window), chunk_meta, rows, None)
+                            .map_err(|e| format!("row group {row_group}: {e}"))?;
                     cursors.push(Cursor {
                         spec: *spec,
                         row_group,
@@ -295,6 +300,167 @@ impl ProjectedFile {
         }
         Ok(())
     }
+
+    /// The bytes of the projected column chunks of `row_group`, mapped.
+    fn map_row_group(&self, file: &File, row_group: usize) -> Result<Window, String> {
+        let rg = self.meta.metadata().row_group(row_group);
+        let (mut start, mut end) = (u64::MAX, 0u64);
+        for &leaf in &self.leaves {
+            let (s, len) = rg.column(leaf).byte_range();
+            start = start.min(s);
+            end = end.max(s.saturating_add(len));
+        }
+        let file_len = file
+            .metadata()
+            .map_err(|e| format!("cannot stat ({e})"))?
+            .len();
+        // a corrupt footer may point past the end: never map (and touch) beyond it
+        if start > end || end > file_len {
+            return Err(format!(
+                "row group {row_group}: column chunks at bytes {start}..{end} of a \
+                 {file_len}-byte file (truncated?)"
+            ));
+        }
+        let bytes = map_range(file, start, (end - start) as usize)
+            .map_err(|e| format!("row group {row_group}: cannot map ({e})"))?;
+        Ok(Window {
+            base: start,
+            bytes,
+            file_len,
+        })
+    }
+}
+
+// --- a row group's bytes ----------------------------------------------------------------------
+
+/// Bytes `base..base + bytes.len()` of a file, as a `ChunkReader` that takes file offsets.
+///
+/// Why a memory map: read() copies every byte out of the page cache, ~15 ns a grain-row for
+/// the two passes' columns, the largest system cost after page faults; mapped, zstd reads the
+/// cached pages in place. Only one row group's column chunks are mapped, for the time of its
+/// work item, so that the mapped pages counted in the resident set stay bounded by the items
+/// in flight, not the dataset. A file must not shrink while it is being read (it would fault):
+/// dataset files are written under a temporary name and renamed when complete, never rewritten.
+struct Window {
+    base: u64,
+    bytes: Bytes,
+    file_len: u64,
+}
+
+impl Window {
+    fn range(&self, start: u64, len: usize) -> parquet::errors::Result<std::ops::Range<usize>> {
+        let a = start
+            .checked_sub(self.base)
+            .map(|a| a as usize)
+            .filter(|&a| a.checked_add(len).is_some_and(|b| b <= self.bytes.len()));
+        a.map(|a| a..a + len).ok_or_else(|| {
+            ParquetError::EOF(format!(
+                "bytes {start}..+{len} lie outside the column chunks {}..+{}",
+                self.base,
+                self.bytes.len()
+            ))
+        })
+    }
+}
+
+impl Length for Window {
+    fn len(&self) -> u64 {
+        self.file_len
+    }
+}
+
+impl ChunkReader for Window {
+    type T = bytes::buf::Reader<Bytes>;
+
+    fn get_read(&self, start: u64) -> parquet::errors::Result<Self::T> {
+        let tail = self.bytes.len() - self.range(start, 0)?.start;
+        let r = self.range(start, tail)?;
+        Ok(bytes::Buf::reader(self.bytes.slice(r)))
+    }
+
+    fn get_bytes(&self, start: u64, length: usize) -> parquet::errors::Result<Bytes> {
+        Ok(self.bytes.slice(self.range(start, length)?))
+    }
+}
+
+/// A read-only private mapping of `len` bytes at `offset` of `file`.
+#[cfg(unix)]
+struct Mapping {
+    ptr: *mut libc::c_void,
+    map_len: usize,
+    skip: usize,
+    len: usize,
+}
+
+// SAFETY: the mapping is read-only and owned: sharing or sending it only shares reads.
+#[cfg(unix)]
+unsafe impl Send for Mapping {}
+#[cfg(unix)]
+unsafe impl Sync for Mapping {}
+
+#[cfg(unix)]
+impl AsRef<[u8]> for Mapping {
+    fn as_ref(&self) -> &[u8] {
+        // SAFETY: ptr..ptr + map_len is mapped readable until drop, and skip + len ≤ map_len.
+        unsafe { std::slice::from_raw_parts((self.ptr as *const u8).add(self.skip), self.len) }
+    }
+}
+
+#[cfg(unix)]
+impl Drop for Mapping {
+    fn drop(&mut self) {
+        // SAFETY: unmaps exactly the region mmap returned.
+        unsafe { libc::munmap(self.ptr, self.map_len) };
+    }
+}
+
+#[cfg(unix)]
+fn map_range(file: &File, offset: u64, len: usize) -> std::io::Result<Bytes> {
+    use std::os::fd::AsRawFd;
+    if len == 0 {
+        return Ok(Bytes::new());
+    }
+    // SAFETY: sysconf has no preconditions.
+    let page = unsafe { libc::sysconf(libc::_SC_PAGESIZE) }.max(4096) as u64;
+    let aligned = offset / page * page;
+    let skip = (offset - aligned) as usize;
+    let map_len = skip + len;
+    #[cfg(target_os = "linux")]
+    let flags = libc::MAP_PRIVATE | libc::MAP_POPULATE;
+    #[cfg(not(target_os = "linux"))]
+    let flags = libc::MAP_PRIVATE;
+    // SAFETY: a new read-only mapping of a range the caller checked lies inside the file; no
+    // existing memory is affected.
+    let ptr = unsafe {
+        libc::mmap(
+            std::ptr::null_mut(),
+            map_len,
+            libc::PROT_READ,
+            flags,
+            file.as_raw_fd(),
+            aligned as libc::off_t,
+        )
+    };
+    if ptr == libc::MAP_FAILED {
+        return Err(std::io::Error::last_os_error());
+    }
+    Ok(Bytes::from_owner(Mapping {
+        ptr,
+        map_len,
+        skip,
+        len,
+    }))
+}
+
+/// Without mmap: the range read into memory.
+#[cfg(not(unix))]
+fn map_range(file: &File, offset: u64, len: usize) -> std::io::Result<Bytes> {
+    use std::io::{Read, Seek, SeekFrom};
+    let mut f = file.try_clone()?;
+    f.seek(SeekFrom::Start(offset))?;
+    let mut buf = vec![0u8; len];
+    f.read_exact(&mut buf)?;
+    Ok(Bytes::from(buf))
 }
 
 fn copy_column<T: ArrowPrimitiveType>(
@@ -506,7 +672,7 @@ impl Cursor {
 
     /// Replaces `out` by the next `n` values.
     fn fill<T: Native>(&mut self, out: &mut Vec<T>, n: usize) -> Result<(), String> {
-        out.clear();
+        // every value is written below (no zero-fill unless the chunk length changes)
         out.resize(n, T::default());
         let mut done = 0;
         while done < n {
