@@ -145,7 +145,7 @@ impl CellIndices {
 }
 
 fn stray(x: f64, y: f64) -> String {
-    format!("column 'x'/'y': grain centre ({x}, {y}) is not finite or out of range")
+    format!("column 'x'/'y': grain centre ({x:e}, {y:e}) m is not finite or out of range")
 }
 
 // --- reading --------------------------------------------------------------------------------

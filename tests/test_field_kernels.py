@@ -237,3 +237,137 @@ def test_stray_grain_is_a_clear_error(tmp_path: Path) -> None:
     pq.write_table(t.set_column(t.schema.get_field_index("x"), "x", pa.array(x)), path)
     with pytest.raises(DatasetError, match=r"e\.parquet: column 'x'/'y': grain centre"):
         _native(path)
+
+
+def test_not_parquet_is_a_clear_error(tmp_path: Path) -> None:
+    path = tmp_path / "g.parquet"
+    path.write_text("frame,x,y\n0,1,2\n")
+    for call in (_native, lambda p: _core.surface_sums([str(p)], [0], 3e-3)):
+        with pytest.raises(DatasetError, match=r"g\.parquet: not a readable Parquet file") as err:
+            call(path)
+        assert "\n" not in str(err.value)
+
+
+# --- the kernel's page decoder against arrow-rs' reader ---------------------------------------
+
+_FLOATS = ("x", "y", "vx", "vy", "sxx", "sxy", "syx", "syy")
+
+
+def _grains_table(n: int, nullable: bool = True, seed: int = 5) -> pa.Table:
+    rng = np.random.default_rng(seed)
+    cols = {c: rng.normal(0.0, 0.05 if c in "xy" else 1e-3, n) for c in _FLOATS}
+    fields = [pa.field("frame", pa.uint32(), nullable), pa.field("radius", pa.float32(), nullable)]
+    fields += [pa.field(c, pa.float64(), nullable) for c in _FLOATS]
+    return pa.table({"frame": np.repeat(np.arange(n // 500 + 1, dtype=np.uint32), 500)[:n],
+                     "radius": rng.uniform(1.5e-3, 1.8e-3, n).astype(np.float32), **cols},
+                    schema=pa.schema(fields))
+
+
+# pyarrow layouts a foreign dataset may use; the first is the engine recorder's (required columns,
+# zstd, BYTE_STREAM_SPLIT floats), the next pyarrow's default (snappy, dictionary on)
+_BSS = {c: "BYTE_STREAM_SPLIT" for c in (*_FLOATS, "radius")}
+LAYOUTS = {
+    "recorder": ({"compression": "zstd", "compression_level": 1, "use_dictionary": ["frame"],
+                  "column_encoding": _BSS, "row_group_size": 4000}, False),
+    "pyarrow-default": ({}, True),
+    "plain-v2-pages": ({"compression": "snappy", "use_dictionary": False,
+                        "data_page_version": "2.0", "data_page_size": 4096,
+                        "row_group_size": 5000}, True),
+    "dictionary-small-pages": ({"compression": "lz4", "data_page_size": 2048,
+                                "dictionary_pagesize_limit": 16384,
+                                "row_group_size": 3000}, True),
+    "gzip": ({"compression": "gzip", "row_group_size": 7000}, False),
+    "brotli-none-mixed": ({"compression": {"x": "brotli", "y": "none"},
+                           "row_group_size": 9000}, True),
+    # DELTA_BINARY_PACKED frames: the page decoder does not know it, so the surface pass reads
+    # these row groups with the arrow reader
+    "delta-frames": ({"use_dictionary": False, "column_encoding": {"frame": "DELTA_BINARY_PACKED"},
+                      "row_group_size": 6000}, True),
+}
+
+
+@pytest.mark.parametrize("layout", list(LAYOUTS))
+def test_page_decoder_reads_what_arrow_reads(tmp_path: Path, layout: str) -> None:
+    """Bit-identical sums from the kernel's own page decoder (decoder='auto') and from
+    arrow-rs' reader (decoder='arrow') on every layout, 20 000 rows in row groups that are not
+    multiples of the 4 Ki-row chunks."""
+    opts, nullable = LAYOUTS[layout]
+    path = tmp_path / f"{layout}.parquet"
+    pq.write_table(_grains_table(20_000, nullable), path, **opts)
+    args = ([str(path)], [3], 3.3e-3, 0.6, (0.8, -0.6), (0.6, 0.8), 1.0)
+    auto = _core.field_sums(*args, threads=2)
+    ref = _core.field_sums(*args, threads=2, decoder="arrow")
+    assert ref["timing"]["arrow_items"] == ref["timing"]["items"] >= 1
+    assert auto["timing"]["arrow_items"] == 0
+    assert auto["n"].sum() == 20_000
+    for k in ("run", "ix", "iz", "n", *_RAW_COLUMNS[1:], *OVERLAP_COLUMNS):
+        assert np.array_equal(auto[k], ref[k]), k
+    s_auto = _core.surface_sums([str(path)], [3], 3.3e-3)
+    s_ref = _core.surface_sums([str(path)], [3], 3.3e-3, decoder="arrow")
+    if layout == "delta-frames":
+        assert s_auto["timing"]["arrow_items"] == s_auto["timing"]["items"]
+    else:
+        assert s_auto["timing"]["arrow_items"] == 0
+    for k in ("frames_run", "frames", "jx", "jy", "rows", "r2", "ax", "ay", "r_max"):
+        assert np.array_equal(s_auto[k], s_ref[k]), k
+    assert s_auto["frames"].tolist() == [40]
+
+
+def test_nulls_are_refused_by_both_decoders(tmp_path: Path) -> None:
+    t = _grains_table(3000)
+    vy = t["vy"].to_numpy().astype(object)
+    vy[1234] = None
+    t = t.set_column(t.schema.get_field_index("vy"), "vy", pa.array(vy, pa.float64()))
+    for version in ("1.0", "2.0"):
+        path = tmp_path / f"nulls-{version}.parquet"
+        pq.write_table(t, path, data_page_version=version, use_dictionary=False)
+        for decoder in ("auto", "arrow"):
+            with pytest.raises(DatasetError, match=r"nulls-.*\.parquet: column 'vy'.* null"):
+                _core.field_sums([str(path)], [0], 3.3e-3, 0.6, (1.0, 0.0), (0.0, 1.0), 1.0,
+                                 decoder=decoder)
+
+
+def test_corrupt_pages_give_errors_never_a_crash(tmp_path: Path) -> None:
+    """Bytes overwritten at random inside the column chunks (not the footer) of files in three
+    layouts: each call either succeeds or raises the one-line DatasetError naming the file."""
+    rng = np.random.default_rng(11)
+    seen = {"ok": 0, "error": 0}
+    for layout in ("recorder", "pyarrow-default", "plain-v2-pages"):
+        opts, nullable = LAYOUTS[layout]
+        clean = tmp_path / f"clean-{layout}.parquet"
+        pq.write_table(_grains_table(12_000, nullable), clean, **opts)
+        data = clean.read_bytes()
+        body = pq.ParquetFile(clean).metadata.row_group(0).column(0).data_page_offset
+        footer = len(data) - 8 - int.from_bytes(data[-8:-4], "little")
+        for trial in range(25):
+            bad = bytearray(data)
+            for pos in rng.integers(body, footer, size=int(rng.integers(1, 12))):
+                bad[pos] = int(rng.integers(0, 256))
+            path = tmp_path / f"bad-{layout}-{trial}.parquet"
+            path.write_bytes(bytes(bad))
+            for decoder in ("auto", "arrow"):
+                try:
+                    _core.field_sums([str(path)], [0], 3.3e-3, 0.6, (1.0, 0.0), (0.0, 1.0), 1.0,
+                                     decoder=decoder)
+                    _core.surface_sums([str(path)], [0], 3.3e-3, decoder=decoder)
+                    seen["ok"] += 1
+                except DatasetError as err:
+                    assert str(err).startswith(str(path)) and "\n" not in str(err)
+                    seen["error"] += 1
+    assert seen["error"] > 20, seen
+
+
+def test_a_corrupt_file_in_a_dataset_is_one_line_through_the_api(tmp_path: Path) -> None:
+    """Through grain_scale_fields: the dataset's footers pass drumrheo.dataset's checks, the
+    damage is inside a column chunk, so the kernel finds it and names the file."""
+    root = _jittered(tmp_path / "ds", runs=1, n_frames=2, parts=1, speeds=(6.0,))
+    path = next((root / "grains").rglob("*.parquet"))
+    data = bytearray(path.read_bytes())
+    meta = pq.ParquetFile(path).metadata
+    col = meta.row_group(0).column(meta.schema.names.index("x"))
+    start = col.data_page_offset
+    data[start + 40 : start + 200] = bytes(160)  # zeros over the page header and values
+    path.write_bytes(bytes(data))
+    with pytest.raises(DatasetError, match=rf"{path.name}") as err:
+        grain_scale_fields(root)
+    assert "\n" not in str(err.value)
