@@ -286,8 +286,10 @@ impl<const N: usize> GridPool<N> {
     }
 }
 
-/// Runs `work` over `items` on `threads` threads (0: all cores), in windows, and merges each
-/// result in item order with `merge`; `keep_going` is asked between windows (Ctrl-C).
+/// Runs `work` over `items` on `threads` threads (0: all cores) and merges each result in item
+/// order with `merge`, on the calling thread while the pool computes the next items; at most
+/// a few items per thread are in flight (computed, not yet merged), which bounds memory.
+/// `keep_going` is asked every few items (Ctrl-C). The first error in item order is returned.
 fn for_each_in_order<T: Send>(
     items: &[(usize, usize)],
     threads: usize,
@@ -295,18 +297,70 @@ fn for_each_in_order<T: Send>(
     mut merge: impl FnMut(T) -> Result<()>,
     keep_going: &mut dyn FnMut() -> bool,
 ) -> Result<()> {
+    use std::sync::atomic::{AtomicBool, Ordering};
     let pool = pool(threads)?;
-    let window = 4 * pool.current_num_threads().max(1);
-    for chunk in items.chunks(window) {
-        let parts: Vec<Result<T>> = pool.install(|| chunk.par_iter().map(|&it| work(it)).collect());
-        for part in parts {
-            merge(part?)?;
-        }
-        if !keep_going() {
-            return Err(KernelError("interrupted".into()));
-        }
-    }
-    Ok(())
+    let ahead = 4 * pool.current_num_threads().max(1);
+    let stop = AtomicBool::new(false);
+    let (tx, rx) = std::sync::mpsc::channel::<(usize, Result<T>)>();
+    pool.in_place_scope(|scope| {
+        let (work, stop) = (&work, &stop);
+        let spawn = |k: usize| {
+            let (tx, item) = (tx.clone(), items[k]);
+            scope.spawn(move |_| {
+                // after a failure or an interrupt the remaining items are skipped; a panic
+                // (a bug, here or in a dependency) becomes an error instead of a hang, as the
+                // merge waits for every item's message
+                let r = if stop.load(Ordering::Relaxed) {
+                    Err(KernelError("skipped".into()))
+                } else {
+                    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| work(item)))
+                        .unwrap_or_else(|p| {
+                            let what = p
+                                .downcast_ref::<&str>()
+                                .map(|s| s.to_string())
+                                .or_else(|| p.downcast_ref::<String>().cloned())
+                                .unwrap_or_default();
+                            Err(KernelError(format!(
+                                "internal error in the kernel ({what})"
+                            )))
+                        })
+                };
+                // the receiver outlives the scope, so this cannot fail
+                let _ = tx.send((k, r));
+            });
+        };
+        let mut next = items.len().min(ahead);
+        (0..next).for_each(spawn);
+        let mut early: BTreeMap<usize, Result<T>> = BTreeMap::new();
+        let mut in_order = || -> Result<()> {
+            for k in 0..items.len() {
+                let part = loop {
+                    if let Some(r) = early.remove(&k) {
+                        break r;
+                    }
+                    match rx.recv() {
+                        Ok((j, r)) => {
+                            early.insert(j, r);
+                        }
+                        Err(_) => return Err(KernelError("a worker thread died".into())),
+                    }
+                };
+                if next < items.len() {
+                    spawn(next);
+                    next += 1;
+                }
+                merge(part?)?;
+                if k % ahead == ahead - 1 && !keep_going() {
+                    return Err(KernelError("interrupted".into()));
+                }
+            }
+            Ok(())
+        };
+        let r = in_order();
+        // the scope waits for the items in flight: let them return at once
+        stop.store(true, Ordering::Relaxed);
+        r
+    })
 }
 
 // --- the surface pass -------------------------------------------------------------------------
