@@ -1,15 +1,27 @@
-"""Benchmark of the analysis: rows per second and peak RSS of grain_scale_fields, two sizes,
-against the straightforward pandas groupby a user would write (per row, on a subset).
+"""Benchmark of the analysis: rows per second and peak RSS of grain_scale_fields end to end, with
+the native kernel (the default) and the polars one, at two dataset sizes, against the
+straightforward pandas groupby a user would write (on a subset of runs: its rate does not depend
+on the size).
 
-    python benchmarks/analysis.py [--dir /tmp/drumrheo-bench] [--runs-small 4] [--runs-large 15]
+    python benchmarks/analysis.py [--dir /tmp/drumrheo-bench] [--runs-small 8] [--runs-large 15]
+                                  [--repeat 3] [--threads 0] [--pandas-runs 2] [--no-polars]
 
-Dataset: a paper-sized drum (R = 0.225 m, d = 3.3 mm, ~8.4k grains on a jittered triangular
-lattice), 400 frames per run, random velocities and moments. ``--compression zstd`` (the default)
-writes what the engine's recorder writes (rust/recorder.rs): zstd level 1, BYTE_STREAM_SPLIT and
-no dictionary for the continuous float columns, DELTA_BINARY_PACKED grain ids, row groups of 10
-frames, part files of 100 frames; ``snappy`` is pyarrow's default layout (2 parts per run, row
-groups of 1 Mi rows), for comparison. Each measurement runs in a fresh Python process so that
-peak RSS (ru_maxrss) is its own.
+Dataset: a paper-sized drum (R = 0.225 m, d = 3.3 mm, 8 384 grains on a jittered triangular
+lattice), 400 frames per run (3.35 M grain-rows a run: 8 runs ≈ 27 M, 15 runs ≈ 50 M), random
+velocities and moments. ``--compression zstd`` (the default) writes what the engine's recorder
+writes (rust/recorder.rs): zstd level 1, BYTE_STREAM_SPLIT and no dictionary for the continuous
+float columns, DELTA_BINARY_PACKED grain ids, row groups of 10 frames, part files of 100 frames;
+``snappy`` is pyarrow's default layout (2 parts per run, row groups of 1 Mi rows), for
+comparison. Datasets are written once and kept under ``--dir`` (reused while their manifests
+exist); the measurements read them from the page cache (the machine has the RAM for both).
+
+Each measurement runs in a fresh Python process, so that its peak RSS (VmHWM, which counts mapped
+file pages too) is its own; the files are read once before the measurements of a size so that every
+kernel finds them in the page cache; the timed region is the ``grain_scale_fields`` call (both
+passes, the derived fields, the lazy scipy import), not the interpreter or package import. The
+native kernel is measured ``--repeat`` times and the median reported (the machine is shared: the
+1-minute load average is printed with every figure), with its CPU time per row split into Parquet
+reading/decoding and row kernel, per pass.
 """
 
 from __future__ import annotations
@@ -97,35 +109,54 @@ def write(root: Path, runs: int, compression: str) -> int:
     return rows
 
 
-def measure_polars(root: str, binning: str) -> dict:
+def _peak_rss_mb() -> float:
+    """Peak resident set of this process (MB): VmHWM, which starts afresh at exec. (ru_maxrss
+    does not: a child forked from a parent that held a dataset in memory inherits its peak.)"""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return float(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: kB
+
+
+def measure_fields(root: str, kernel: str, threads: int) -> dict:
     from drumrheo.fields import grain_scale_fields
 
+    load = os.getloadavg()[0]
     t = time.perf_counter()
     cpu = time.process_time()
-    res = grain_scale_fields(root, nu_binning=binning)
+    res = grain_scale_fields(root, kernel=kernel, threads=threads)
     dt = time.perf_counter() - t
     cpu = time.process_time() - cpu  # all threads: robust to other jobs on a shared machine
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # MB (Linux: kB)
-    return {"rows": res.sums.rows, "seconds": dt, "rows_per_s": res.sums.rows / dt,
-            "cpu_ns_per_row": cpu / res.sums.rows * 1e9, "peak_rss_mb": rss,
-            "cells": res.fields.height, "load": os.getloadavg()[0]}
+    rows = res.sums.rows
+    timing: dict[str, dict[str, float]] = {}
+    for info in res.sums.speeds.values():
+        for name, t_pass in info.timing.items():
+            acc = timing.setdefault(name, {})
+            for k, v in t_pass.items():
+                acc[k] = acc.get(k, 0.0) + float(v)
+    return {"rows": rows, "seconds": dt, "rows_per_s": rows / dt,
+            "cpu_ns_per_row": cpu / rows * 1e9, "peak_rss_mb": _peak_rss_mb(),
+            "cells": res.fields.height, "timing": timing, "load_before": load,
+            "load_after": os.getloadavg()[0]}
 
 
-def measure_pandas(root: str, runs: int, exact: bool) -> dict:
-    """What a user would write: read the files, numpy row math, DataFrame.groupby().sum()."""
+def measure_pandas(root: str, runs: int) -> dict:
+    """What a user would write: read each file, numpy row math, DataFrame.groupby().sum()."""
     import glob
 
     import pandas as pd
 
     from drumrheo.dataset import open_dataset
-    from drumrheo.fields import analysis_basis, measure_surface
+    from drumrheo.fields import _speed_info, analysis_basis, measure_surface
 
     ds = open_dataset(root)
-    from drumrheo.fields import _speed_info
-
     info = measure_surface(ds, _speed_info(ds, 6.0))
     files = sorted(glob.glob(f"{root}/grains/rpm=6/run=*/part-*.parquet"))
     files = [f for f in files if any(f"/run={r}/" in f for r in range(runs))]
+    load = os.getloadavg()[0]
     t = time.perf_counter()
     e_x, e_z = analysis_basis(info.surface_angle_deg, info.omega)
     d, om, rho = info.mean_diameter, info.omega, info.density
@@ -156,25 +187,30 @@ def measure_pandas(root: str, runs: int, exact: bool) -> dict:
                          + a[1] * (df["syx"].to_numpy() * b[0] + df["syy"].to_numpy() * b[1]))
         rd = r / d
         out["area"] = math.pi * rd * rd
-        if exact:
-            ixf, izf = out["ix"].to_numpy(), out["iz"].to_numpy()
-            hs = {"l": xd - (ixf - 0.5), "r": (ixf + 0.5) - xd,
-                  "d": zd - (izf - 0.5), "u": (izf + 0.5) - zd}
-            seg = {}
-            for k, h in hs.items():
-                u = np.clip(h / rd, 0, 1)
-                seg[k] = rd * rd * (np.arccos(u) - u * np.sqrt(1 - u * u))
-                out[f"seg_{k}"] = seg[k]
-            for a, b in ("ld", "lu", "rd", "ru"):
-                kk = 0.5 * (seg[a] + seg[b]) + hs[a] * hs[b] - math.pi / 4 * rd * rd
-                out[f"k_{a}{b}"] = np.where(hs[a] ** 2 + hs[b] ** 2 < rd * rd,
-                                            np.maximum(kk, 0), 0.0)
+        ixf, izf = out["ix"].to_numpy(), out["iz"].to_numpy()
+        hs = {"l": xd - (ixf - 0.5), "r": (ixf + 0.5) - xd,
+              "d": zd - (izf - 0.5), "u": (izf + 0.5) - zd}
+        seg = {}
+        for k, h in hs.items():
+            u = np.clip(h / rd, 0, 1)
+            seg[k] = rd * rd * (np.arccos(u) - u * np.sqrt(1 - u * u))
+            out[f"seg_{k}"] = seg[k]
+        for a, b in ("ld", "lu", "rd", "ru"):
+            kk = 0.5 * (seg[a] + seg[b]) + hs[a] * hs[b] - math.pi / 4 * rd * rd
+            out[f"k_{a}{b}"] = np.where(hs[a] ** 2 + hs[b] ** 2 < rd * rd, np.maximum(kk, 0), 0.0)
         parts.append(out.groupby(["run", "ix", "iz"]).sum())
     total = pd.concat(parts).groupby(level=[0, 1, 2]).sum()
     dt = time.perf_counter() - t
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    return {"rows": rows, "seconds": dt, "rows_per_s": rows / dt, "peak_rss_mb": rss,
-            "cells": len(total)}
+    return {"rows": rows, "seconds": dt, "rows_per_s": rows / dt, "peak_rss_mb": _peak_rss_mb(),
+            "cells": len(total), "load_before": load, "load_after": os.getloadavg()[0]}
+
+
+def _read_all(path: Path) -> int:
+    with path.open("rb") as f:
+        n = 0
+        while chunk := f.read(1 << 24):
+            n += len(chunk)
+    return n
 
 
 def _child(args: list[str]) -> dict:
@@ -183,45 +219,85 @@ def _child(args: list[str]) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def _split(r: dict) -> str:
+    """CPU ns per row by pass: decode + kernel."""
+    rows = r["rows"]
+    parts = []
+    for name in ("surface", "fields"):
+        t = r["timing"].get(name)
+        if t:
+            decode, kernel = t["decode_s"] / rows * 1e9, t["kernel_s"] / rows * 1e9
+            parts.append(f"{name} {decode:.0f} + {kernel:.0f}")
+    return ", ".join(parts)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--dir", type=Path, default=Path("/tmp/drumrheo-bench"))
-    ap.add_argument("--runs-small", type=int, default=4)
+    ap.add_argument("--runs-small", type=int, default=8)
     ap.add_argument("--runs-large", type=int, default=15)
     ap.add_argument("--compression", default="zstd", choices=("zstd", "snappy"))
+    ap.add_argument("--repeat", type=int, default=3, help="native measurements per size")
+    ap.add_argument("--threads", type=int, default=0, help="native kernel threads (0: all)")
+    ap.add_argument("--pandas-runs", type=int, default=2)
+    ap.add_argument("--no-polars", action="store_true")
     ap.add_argument("--child", nargs="*")
     a = ap.parse_args()
     if a.child:
         kind, root, *rest = a.child
-        if kind == "polars":
-            print(json.dumps(measure_polars(root, rest[0])))
+        if kind == "write":
+            print(json.dumps({"rows": write(Path(root), int(rest[0]), rest[1])}))
+        elif kind == "pandas":
+            print(json.dumps(measure_pandas(root, int(rest[0]))))
         else:
-            print(json.dumps(measure_pandas(root, int(rest[0]), rest[1] == "exact")))
+            print(json.dumps(measure_fields(root, kind, int(rest[0]))))
         return
-    small, large = a.dir / f"small-{a.compression}", a.dir / f"large-{a.compression}"
-    for root, runs in ((small, a.runs_small), (large, a.runs_large)):
+    sizes = {"small": (a.dir / f"runs{a.runs_small}-{a.compression}", a.runs_small),
+             "large": (a.dir / f"runs{a.runs_large}-{a.compression}", a.runs_large)}
+    for name, (root, runs) in sizes.items():
         t = time.perf_counter()
-        rows = write(root, runs, a.compression)
-        print(f"dataset {root}: {rows / 1e6:.1f} M grain-rows, written in "
-              f"{time.perf_counter() - t:.0f} s", flush=True)
-    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}")
-    results = {}
-    for name, root in (("small", small), ("large", large)):
-        for binning in ("exact", "centre"):
-            r = _child(["polars", str(root), binning])
-            results[(name, binning)] = r
-            print(f"polars {name:5s} nu={binning:6s}: {r['rows'] / 1e6:6.1f} M rows in "
-                  f"{r['seconds']:6.2f} s = {r['rows_per_s'] / 1e6:5.2f} M rows/s "
-                  f"({r['cpu_ns_per_row']:.0f} ns CPU a row), peak RSS "
-                  f"{r['peak_rss_mb']:6.0f} MB, {r['cells']} cells, load {r['load']:.1f}",
-                  flush=True)
-    for binning in ("exact", "centre"):
-        p = _child(["pandas", str(small), "1", binning])
-        ref = results[("small", binning)]
-        print(f"pandas 1 run  nu={binning:6s}: {p['rows'] / 1e6:6.1f} M rows in "
-              f"{p['seconds']:6.2f} s = {p['rows_per_s'] / 1e6:5.2f} M rows/s, peak RSS "
-              f"{p['peak_rss_mb']:6.0f} MB -> polars/pandas speed ratio "
-              f"{ref['rows_per_s'] / p['rows_per_s']:.1f}x", flush=True)
+        rows = _child(["write", str(root), str(runs), a.compression])["rows"]
+        print(f"dataset {name}: {root}, {runs} runs, {rows / 1e6:.1f} M grain-rows "
+              f"({time.perf_counter() - t:.0f} s to write or find)", flush=True)
+    threads = a.threads or os.cpu_count()
+    print(f"machine: {os.cpu_count()} cores, native kernel on {threads} threads, "
+          f"load average {os.getloadavg()[0]:.1f}", flush=True)
+    table = {}
+    for name, (root, _) in sizes.items():
+        warm = sum(_read_all(p) for p in sorted(root.rglob("*.parquet")))
+        print(f"{name}: read {warm / 1e9:.1f} GB of Parquet into the page cache", flush=True)
+        runs_native = [_child(["native", str(root), str(a.threads)]) for _ in range(a.repeat)]
+        for r in runs_native:
+            print(f"  native {name}: {r['rows'] / 1e6:.1f} M rows in {r['seconds']:.2f} s = "
+                  f"{r['rows_per_s'] / 1e6:.1f} M rows/s, {r['cpu_ns_per_row']:.0f} ns CPU a row "
+                  f"(decode + kernel: {_split(r)}), peak RSS {r['peak_rss_mb']:.0f} MB, "
+                  f"load {r['load_before']:.1f}", flush=True)
+        native = sorted(runs_native, key=lambda r: r["rows_per_s"])[len(runs_native) // 2]
+        native["rows_per_s_all"] = [r["rows_per_s"] for r in runs_native]
+        native["peak_rss_mb"] = max(r["peak_rss_mb"] for r in runs_native)
+        polars = None
+        if not a.no_polars:
+            polars = _child(["polars", str(root), "0"])
+            print(f"  polars {name}: {polars['rows'] / 1e6:.1f} M rows in "
+                  f"{polars['seconds']:.2f} s = {polars['rows_per_s'] / 1e6:.2f} M rows/s, "
+                  f"{polars['cpu_ns_per_row']:.0f} ns CPU a row, peak RSS "
+                  f"{polars['peak_rss_mb']:.0f} MB, load {polars['load_before']:.1f}", flush=True)
+        table[name] = (native, polars)
+    pandas = _child(["pandas", str(sizes["small"][0]), str(a.pandas_runs)])
+    print(f"  pandas {a.pandas_runs} runs: {pandas['rows'] / 1e6:.1f} M rows in "
+          f"{pandas['seconds']:.2f} s = {pandas['rows_per_s'] / 1e6:.2f} M rows/s, peak RSS "
+          f"{pandas['peak_rss_mb']:.0f} MB, load {pandas['load_before']:.1f}", flush=True)
+    print("\nsize   M rows  native M rows/s (median; all)   polars   pandas  native/polars  "
+          "native/pandas  peak RSS native / polars MB")
+    for name, (native, polars) in table.items():
+        all_ = ", ".join(f"{v / 1e6:.1f}" for v in native["rows_per_s_all"])
+        p_rate = f"{polars['rows_per_s'] / 1e6:6.2f}" if polars else "     -"
+        p_ratio = f"{native['rows_per_s'] / polars['rows_per_s']:13.1f}" if polars else " " * 13
+        p_rss = f"{polars['peak_rss_mb']:.0f}" if polars else "-"
+        print(f"{name:6s} {native['rows'] / 1e6:6.1f}  {native['rows_per_s'] / 1e6:6.1f} "
+              f"({all_:17s})   {p_rate}   {pandas['rows_per_s'] / 1e6:6.2f}  {p_ratio}  "
+              f"{native['rows_per_s'] / pandas['rows_per_s']:13.1f}  "
+              f"{native['peak_rss_mb']:.0f} / {p_rss}")
 
 
 if __name__ == "__main__":

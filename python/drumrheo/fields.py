@@ -1,7 +1,7 @@
-"""Grain-scale Eulerian fields: additive sums per (speed, run, cell), streamed by polars.
+"""Grain-scale Eulerian fields: additive sums per (speed, run, cell), streamed over the rows.
 
-Every step that touches rows is a polars expression, evaluated by the streaming engine over the
-Parquet files of one speed, so memory grows with cells × runs, never with rows:
+Every step that touches rows runs in one of two kernels (below) that stream over the Parquet files
+of one speed, row group by row group, so memory grows with cells × runs, never with rows:
 
 1. *surface pass* (columns x, y, radius): per frame, the bed's mass and first moments; per lab
    cell, the grain area. The bed centroid gives a first estimate of the free surface (for a flat
@@ -26,12 +26,14 @@ closed form). The nine overlaps are then corners K, edges seg − K − K and th
 own cell, so they add up to π r² to round-off. Only these eight primitives are summed per cell;
 numpy shifts them onto the neighbours. Each row costs four acos, no explode.
 
-Two kernels do the row-level work of both passes, with the same formulas in the same order:
+Two kernels do the row-level work of both passes, with the same formulas:
 ``kernel="native"`` (the default) is the compiled accumulate kernel of rust/field_sums.rs, which
 reads the Parquet files itself (projected columns, one work item per row group, partial sums
 merged in a fixed order, so its result does not depend on the number of threads);
 ``kernel="polars"`` is the polars-expression reference below. They agree to the round-off of the
-summation order (tests/test_field_kernels.py). What follows the sums is shared.
+summation order (tests/test_field_kernels.py). What follows the sums is shared. The native kernel
+takes ~100 ns of CPU a grain-row for both passes on the recorder's files (~15 M rows/s on this
+2-core machine, benchmarks/analysis.py), the polars one ~435 ns.
 
 Where the time goes in the polars kernel (CPU per grain-row on the shared 2-core machine, 50 M rows
 of the recorder's zstd-1 + BYTE_STREAM_SPLIT files; benchmarks/analysis.py): decoding the nine
@@ -202,6 +204,9 @@ class SpeedInfo:
     surface_angle_centroid_deg: float = float("nan")
     max_radius_d: float = float("nan")
     extent_d: float = float("nan")  # max |x|, |y| of the grain centres (d, lab), from pass 1
+    # native kernel only: CPU seconds per pass, {"surface"|"fields": {"decode_s", "kernel_s",
+    # "items", "arrow_items"}} (rust/field_sums.rs `PassTiming`)
+    timing: dict[str, dict[str, float]] = field(default_factory=dict)
 
     @property
     def n_frames(self) -> int:
@@ -305,6 +310,7 @@ def _surface_pass_native(ds: Dataset, info: SpeedInfo, threads: int
     d = info.mean_diameter
     out = _core.surface_sums([str(f) for f in files], [_run_of(f) for f in files], d,
                              threads=threads)
+    info.timing["surface"] = out["timing"]
     frames = pl.DataFrame({"run": out["frames_run"], "frames": out["frames"]},
                           schema={"run": pl.Int64, "frames": pl.UInt32})
     grid = pl.DataFrame({
@@ -548,6 +554,7 @@ def _field_sums_native(files: Sequence[Path], info: SpeedInfo, cell: float, exac
         (float(e_x[0]), float(e_x[1])), (float(e_z[0]), float(e_z[1])), cell, exact=exact,
         threads=threads,
     )
+    info.timing["fields"] = out["timing"]
     raw = pl.DataFrame({k: out[k] for k in ("run", "ix", "iz", *_RAW_COLUMNS, *OVERLAP_COLUMNS)})
     return raw.with_columns(pl.col("n").cast(pl.UInt32))
 
