@@ -248,9 +248,3 @@ fn main() {
         }
     }
 }
-
-// the allocator of the Python module (rust/python.rs), so that this measures what Python runs
-// (built with the `python` feature, the library sets it itself)
-#[cfg(not(feature = "python"))]
-#[global_allocator]
-static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;

@@ -13,14 +13,6 @@ use crate::packing::{build_world, settle};
 use crate::snapshot;
 use crate::world::{ContactRecords, EngineError, GrainRecords, World};
 
-// The module's Rust allocations go through mimalloc (as polars' do through jemalloc). parquet-rs
-// allocates a buffer for every page it reads and decompresses (~0.6 MB for a recorder row
-// group), and glibc's malloc hands such blocks back to the OS on free and page-faults them in
-// again on the next page: ~40 % of the analysis kernel's system time, ~25 ns a grain-row
-// (benchmarks/fields_kernel.rs). mimalloc keeps freed pages for reuse.
-#[global_allocator]
-static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
-
 fn error_of(py: Python<'_>, class: &str, message: String) -> PyErr {
     match py
         .import("drumrheo.errors")
