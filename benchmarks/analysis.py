@@ -3,12 +3,15 @@ the native kernel (the default) and the polars one, at two dataset sizes, agains
 straightforward pandas groupby a user would write (on a subset of runs: its rate does not depend
 on the size).
 
-    python benchmarks/analysis.py [--dir /tmp/drumrheo-bench] [--runs-small 8] [--runs-large 15]
-                                  [--repeat 3] [--threads 0] [--pandas-runs 2] [--no-polars]
+    python benchmarks/analysis.py [--dir /tmp/drumrheo-bench] [--runs 15] [--frames-small 200]
+                                  [--frames-large 400] [--repeat 3] [--threads 0]
+                                  [--pandas-runs 2] [--no-polars]
 
 Dataset: a paper-sized drum (R = 0.225 m, d = 3.3 mm, 8 384 grains on a jittered triangular
-lattice), 400 frames per run (3.35 M grain-rows a run: 8 runs ≈ 27 M, 15 runs ≈ 50 M), random
-velocities and moments. ``--compression zstd`` (the default) writes what the engine's recorder
+lattice), random velocities and moments; the two sizes have the same runs (15) and differ in
+frames per run (200 and 400: 25 M and 50 M grain-rows), so that they have the same cells × runs,
+which is what the analysis' memory grows with (its sums are kept per run), and differ only in
+rows. ``--compression zstd`` (the default) writes what the engine's recorder
 writes (rust/recorder.rs): zstd level 1, BYTE_STREAM_SPLIT and no dictionary for the continuous
 float columns, DELTA_BINARY_PACKED grain ids, row groups of 10 frames, part files of 100 frames;
 ``snappy`` is pyarrow's default layout (2 parts per run, row groups of 1 Mi rows), for
@@ -40,21 +43,20 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "python"))
 
-FRAMES = 400
 # the recorder's defaults (rust/config.rs, rust/recorder.rs)
 FRAMES_PER_ROW_GROUP = 10
 FRAMES_PER_PART = 100
 FLOAT_COLUMNS = ["radius", "x", "y", "vx", "vy", "omega", "sxx", "sxy", "syx", "syy"]
 
 
-def parquet_layout(compression: str, grains: int) -> tuple[int, dict]:
+def parquet_layout(compression: str, grains: int, frames: int) -> tuple[int, dict]:
     """(parts per run, pyarrow write options) of a layout."""
     if compression == "snappy":
         return 2, {}
     if compression != "zstd":
         raise SystemExit(f"--compression: expected zstd or snappy, got {compression!r}")
     dictionary = ["frame", "t", "n_contacts"]
-    return FRAMES // FRAMES_PER_PART, {
+    return max(1, frames // FRAMES_PER_PART), {
         "compression_level": 1,
         "use_dictionary": dictionary,
         "column_encoding": {"grain": "DELTA_BINARY_PACKED"}
@@ -64,7 +66,7 @@ def parquet_layout(compression: str, grains: int) -> tuple[int, dict]:
     }
 
 
-def write(root: Path, runs: int, compression: str) -> int:
+def write(root: Path, runs: int, frames: int, compression: str) -> int:
     import pyarrow as pa
 
     from drumrheo import synthetic as sy
@@ -79,15 +81,15 @@ def write(root: Path, runs: int, compression: str) -> int:
     rows = 0
     for run in range(runs):
         if (root / "runs" / "rpm=6" / f"run={run}.json").exists():
-            rows += n * FRAMES
+            rows += n * frames
             continue
-        m = n * FRAMES
-        xa = np.tile(x0, FRAMES) + rng.normal(0, 0.03, m)
-        za = np.tile(z0, FRAMES) + rng.normal(0, 0.03, m)
+        m = n * frames
+        xa = np.tile(x0, frames) + rng.normal(0, 0.03, m)
+        za = np.tile(z0, frames) + rng.normal(0, 0.03, m)
         cols = {
-            "frame": np.repeat(np.arange(FRAMES, dtype=np.uint32), n),
-            "t": np.repeat(np.arange(FRAMES) * 0.025, n),
-            "grain": np.tile(np.arange(n, dtype=np.uint32), FRAMES),
+            "frame": np.repeat(np.arange(frames, dtype=np.uint32), n),
+            "t": np.repeat(np.arange(frames) * (10.0 / frames), n),
+            "grain": np.tile(np.arange(n, dtype=np.uint32), frames),
             "radius": (rng.uniform(0.4545, 0.5454, m) * d).astype(np.float32),
             "x": d * (xa * e[0][0] + za * e[1][0]),
             "y": d * (xa * e[0][1] + za * e[1][1]),
@@ -101,11 +103,11 @@ def write(root: Path, runs: int, compression: str) -> int:
             "n_contacts": rng.integers(0, 6, m).astype(np.uint16),
         }
         table = pa.Table.from_pydict(cols, schema=GRAINS_SCHEMA)
-        parts, options = parquet_layout(compression, n)
-        sy.write_run(root, drum, 6.0, run, table, n_frames=FRAMES, parts=parts,
+        parts, options = parquet_layout(compression, n, frames)
+        sy.write_run(root, drum, 6.0, run, table, n_frames=frames, parts=parts,
                      compression=compression, parquet_options=options)
         rows += m
-    sy.write_config(root, drum, [6.0], runs, FRAMES)
+    sy.write_config(root, drum, [6.0], runs, frames)
     return rows
 
 
@@ -234,8 +236,9 @@ def _split(r: dict) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--dir", type=Path, default=Path("/tmp/drumrheo-bench"))
-    ap.add_argument("--runs-small", type=int, default=8)
-    ap.add_argument("--runs-large", type=int, default=15)
+    ap.add_argument("--runs", type=int, default=15)
+    ap.add_argument("--frames-small", type=int, default=200)
+    ap.add_argument("--frames-large", type=int, default=400)
     ap.add_argument("--compression", default="zstd", choices=("zstd", "snappy"))
     ap.add_argument("--repeat", type=int, default=3, help="native measurements per size")
     ap.add_argument("--threads", type=int, default=0, help="native kernel threads (0: all)")
@@ -246,19 +249,19 @@ def main() -> None:
     if a.child:
         kind, root, *rest = a.child
         if kind == "write":
-            print(json.dumps({"rows": write(Path(root), int(rest[0]), rest[1])}))
+            print(json.dumps({"rows": write(Path(root), int(rest[0]), int(rest[1]), rest[2])}))
         elif kind == "pandas":
             print(json.dumps(measure_pandas(root, int(rest[0]))))
         else:
             print(json.dumps(measure_fields(root, kind, int(rest[0]))))
         return
-    sizes = {"small": (a.dir / f"runs{a.runs_small}-{a.compression}", a.runs_small),
-             "large": (a.dir / f"runs{a.runs_large}-{a.compression}", a.runs_large)}
-    for name, (root, runs) in sizes.items():
+    sizes = {name: (a.dir / f"runs{a.runs}-frames{frames}-{a.compression}", frames)
+             for name, frames in (("small", a.frames_small), ("large", a.frames_large))}
+    for name, (root, frames) in sizes.items():
         t = time.perf_counter()
-        rows = _child(["write", str(root), str(runs), a.compression])["rows"]
-        print(f"dataset {name}: {root}, {runs} runs, {rows / 1e6:.1f} M grain-rows "
-              f"({time.perf_counter() - t:.0f} s to write or find)", flush=True)
+        rows = _child(["write", str(root), str(a.runs), str(frames), a.compression])["rows"]
+        print(f"dataset {name}: {root}, {a.runs} runs × {frames} frames, {rows / 1e6:.1f} M "
+              f"grain-rows ({time.perf_counter() - t:.0f} s to write or find)", flush=True)
     threads = a.threads or os.cpu_count()
     print(f"machine: {os.cpu_count()} cores, native kernel on {threads} threads, "
           f"load average {os.getloadavg()[0]:.1f}", flush=True)
