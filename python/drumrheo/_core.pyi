@@ -1,12 +1,41 @@
-"""Type stubs of the native module (rust/python.rs). Use the wrappers in drumrheo.engine and
-drumrheo.config; this layer is thin on purpose."""
+"""Type stubs of the native module (rust/python.rs): every function, class and constant it exports,
+with every argument and its default. Checked against the built module by
+``python -m mypy.stubtest drumrheo._core`` (tests/test_imports.py runs it when mypy is installed).
 
-from collections.abc import Callable
-from typing import Any
+Use the wrappers: `drumrheo.config`, `drumrheo.sim.engine`, `drumrheo.sim.runner` (the engine)
+and `drumrheo.fields.native` (the analysis' field kernel); this layer is thin on purpose.
+"""
+
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, final
 
 import numpy as np
 
+# every name rust/python.rs `_core` adds to the module
+__all__ = [
+    "SCHEMA_VERSION",
+    "World",
+    "__version__",
+    "checkpoint_path",
+    "config_to_toml",
+    "field_sums",
+    "preset_json",
+    "preset_names",
+    "resolve_config_json",
+    "resolve_config_toml",
+    "rpm_label",
+    "run_protocol",
+    "run_seed",
+    "steps_per_frame",
+    "surface_sums",
+]
+
 __version__: str
+SCHEMA_VERSION: int
+
+# --- configuration (rust/config.rs) --------------------------------------------------------------
 
 def resolve_config_json(text: str) -> str: ...
 def resolve_config_toml(text: str) -> str: ...
@@ -15,22 +44,10 @@ def preset_names() -> list[str]: ...
 def config_to_toml(json: str) -> str: ...
 def steps_per_frame(json: str, rpm: float) -> int: ...
 def run_seed(base: int, rpm: float, run: int) -> int: ...
-def rpm_label(rpm: float) -> str: ...
-def checkpoint_path(out_dir: str, rpm: float, run: int) -> str: ...
-def run_protocol(
-    config_json: str,
-    out_dir: str,
-    rpm: float,
-    run: int,
-    seed: int,
-    threads: int = 1,
-    contacts: bool = False,
-    progress: Callable[[dict[str, Any]], Any] | None = None,
-    progress_s: float = 0.25,
-) -> dict[str, Any]: ...
 
-SCHEMA_VERSION: int
+# --- one drum stepped from Python ----------------------------------------------------------------
 
+@final
 class World:
     @staticmethod
     def from_config(json: str, seed: int) -> World: ...
@@ -55,14 +72,37 @@ class World:
     def grains(self) -> dict[str, np.ndarray]: ...
     def contacts(self) -> dict[str, np.ndarray]: ...
 
-# the analysis' accumulate kernel (rust/field_sums.rs); wrapped by drumrheo.fields. Both return
-# numpy arrays by name, and "timing": {"decode_s": float, "kernel_s": float, "items": int}.
+# --- one run of the protocol (rust/protocol.rs) --------------------------------------------------
+
+def run_protocol(
+    config_json: str,
+    out_dir: str | os.PathLike[str],
+    rpm: float,
+    run: int,
+    seed: int,
+    threads: int = 1,
+    contacts: bool = False,
+    progress: Callable[[dict[str, Any]], Any] | None = None,
+    progress_s: float = 0.25,
+) -> dict[str, Any]: ...
+def rpm_label(rpm: float) -> str: ...
+def checkpoint_path(out_dir: str | os.PathLike[str], rpm: float, run: int) -> Path: ...
+
+# --- the analysis' accumulate kernel (rust/field_sums.rs) ----------------------------------------
+# Both return numpy arrays by name, and "timing": {"decode_s", "kernel_s", "items",
+# "arrow_items"}. ``decoder``: "auto" (the kernel's page decoder where it applies) or "arrow"
+# (arrow-rs' reader everywhere, the reference the tests compare it with).
+
 def surface_sums(
-    paths: list[str], runs: list[int], mean_diameter: float, threads: int = 0
+    paths: Sequence[str | os.PathLike[str]],
+    runs: Sequence[int],
+    mean_diameter: float,
+    threads: int = 0,
+    decoder: str = "auto",
 ) -> dict[str, Any]: ...
 def field_sums(
-    paths: list[str],
-    runs: list[int],
+    paths: Sequence[str | os.PathLike[str]],
+    runs: Sequence[int],
     mean_diameter: float,
     omega: float,
     e_x: tuple[float, float],
@@ -70,4 +110,5 @@ def field_sums(
     cell: float,
     exact: bool = True,
     threads: int = 0,
+    decoder: str = "auto",
 ) -> dict[str, Any]: ...
