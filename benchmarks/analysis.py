@@ -69,8 +69,9 @@ def parquet_layout(compression: str, grains: int, frames: int) -> tuple[int, dic
 def write(root: Path, runs: int, frames: int, compression: str) -> int:
     import pyarrow as pa
 
-    from drumrheo import synthetic as sy
-    from drumrheo.dataset import GRAINS_SCHEMA
+    from drumrheo.data import synthetic as sy
+    from drumrheo.data.paths import manifest_path
+    from drumrheo.data.schemas import GRAINS_SCHEMA
 
     drum = sy.SyntheticDrum(drum_radius=0.225)
     x0, z0 = sy.half_drum_lattice(drum.radius_d, kind="hex", spacing_d=1.0)
@@ -80,7 +81,7 @@ def write(root: Path, runs: int, frames: int, compression: str) -> int:
     d = drum.mean_diameter
     rows = 0
     for run in range(runs):
-        if (root / "runs" / "rpm=6" / f"run={run}.json").exists():
+        if manifest_path(root, 6.0, run).exists():
             rows += n * frames
             continue
         m = n * frames
@@ -124,7 +125,7 @@ def _peak_rss_mb() -> float:
 
 
 def measure_fields(root: str, kernel: str, threads: int) -> dict:
-    from drumrheo.fields import grain_scale_fields
+    from drumrheo.fields.grain_scale import grain_scale_fields
 
     load = os.getloadavg()[0]
     t = time.perf_counter()
@@ -147,17 +148,16 @@ def measure_fields(root: str, kernel: str, threads: int) -> dict:
 
 def measure_pandas(root: str, runs: int) -> dict:
     """What a user would write: read each file, numpy row math, DataFrame.groupby().sum()."""
-    import glob
-
     import pandas as pd
 
-    from drumrheo.dataset import open_dataset
-    from drumrheo.fields import _speed_info, analysis_basis, measure_surface
+    from drumrheo.data.dataset import open_dataset
+    from drumrheo.data.frame import analysis_basis
+    from drumrheo.data.paths import run_of_part
+    from drumrheo.fields.surface import measure_surface, speed_info
 
     ds = open_dataset(root)
-    info = measure_surface(ds, _speed_info(ds, 6.0))
-    files = sorted(glob.glob(f"{root}/grains/rpm=6/run=*/part-*.parquet"))
-    files = [f for f in files if any(f"/run={r}/" in f for r in range(runs))]
+    info = measure_surface(ds, speed_info(ds, 6.0))
+    files = [str(f) for f in ds.files("grains", 6.0) if run_of_part(f) < runs]
     load = os.getloadavg()[0]
     t = time.perf_counter()
     e_x, e_z = analysis_basis(info.surface_angle_deg, info.omega)
@@ -167,7 +167,7 @@ def measure_pandas(root: str, runs: int) -> dict:
     for f in files:
         df = pd.read_parquet(f)
         rows += len(df)
-        run = int(f.split("/run=")[1].split("/")[0])
+        run = run_of_part(f)
         r = df["radius"].to_numpy().astype(float)
         x, y, vx, vy = (df[c].to_numpy() for c in ("x", "y", "vx", "vy"))
         xd = (x * e_x[0] + y * e_x[1]) / d

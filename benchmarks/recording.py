@@ -45,8 +45,8 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "python"))
 
 from drumrheo.config import load_config, run_seed
-from drumrheo.engine import Simulation
-from drumrheo.runner import run_one
+from drumrheo.sim.engine import Simulation
+from drumrheo.sim.runner import run_one
 
 
 def replay_seconds(config: dict[str, Any], rpm: float, seed: int,

@@ -72,7 +72,8 @@ def quick(out: Path | None, workers: int | None) -> dict:
 
 def paper(steps: int, speeds: list[float], state: Path | None, workers: int) -> dict:
     from drumrheo.config import load_config, steps_per_frame
-    from drumrheo.engine import Simulation
+    from drumrheo.data.paths import rpm_label
+    from drumrheo.sim.engine import Simulation
 
     config = load_config("paper", drum={"rpm": speeds})
     dt = float(config["solver"]["dt"])
@@ -106,7 +107,7 @@ def paper(steps: int, speeds: list[float], state: Path | None, workers: int) -> 
         steps_frame = steps_per_frame(config, rpm)
         run_core_s = wall_per_sim_s * sim_s + settle_wall
         campaign_core_s += run_core_s * runs
-        per_speed[f"{rpm:g}"] = {
+        per_speed[rpm_label(rpm)] = {
             "wall_s_per_simulated_s": wall_per_sim_s,
             "simulated_s_per_run": sim_s,
             "steps_per_frame": steps_frame,
@@ -114,7 +115,8 @@ def paper(steps: int, speeds: list[float], state: Path | None, workers: int) -> 
             "sweeps_last_step": run.stats.get("sweeps"),
             "active_contacts": run.stats.get("active_contacts"),
         }
-        print(f"{rpm:g} rpm: {wall_per_sim_s:.0f} wall s per simulated s (sample {steps} steps "
+        print(f"{rpm_label(rpm)} rpm: {wall_per_sim_s:.0f} wall s per simulated s "
+              f"(sample {steps} steps "
               f"in {wall:.0f} s); one run ({sim_s:.0f} s simulated + settling) ≈ "
               f"{run_core_s / 3600:.2f} core-h", flush=True)
     total_sim = runs * sum((float(protocol["transient_turns"]) + 1.0) * 60.0 / abs(r)

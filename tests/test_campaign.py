@@ -24,8 +24,8 @@ import pytest
 
 from drumrheo.cli import main
 from drumrheo.config import config_to_toml, load_config, run_seed
-from drumrheo.dataset import open_dataset
-from drumrheo.ensemble import simulate
+from drumrheo.data.dataset import open_dataset
+from drumrheo.sim.ensemble import simulate
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -180,7 +180,7 @@ def test_resume_recomputes_only_the_deleted_run(local_run: Any, tmp_path: Path,
 
 def test_a_failing_run_is_reported_and_the_rest_complete(tmp_path: Path,
                                                          dask_cluster: dict[str, Any]) -> None:
-    from drumrheo.runner import run_one
+    from drumrheo.sim.runner import run_one
 
     def flaky(config: dict[str, Any], out: Path, rpm: float, run: int, **kw: Any) -> Any:
         # defined here so it is pickled by value and runs unchanged on the workers
@@ -226,7 +226,7 @@ def test_bad_scheduler_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture
 
 
 def test_reproduce_tiny_campaign(tmp_path: Path, dask_cluster: dict[str, Any]) -> None:
-    from drumrheo.campaign import reproduce
+    from drumrheo.sim.campaign import reproduce
 
     report = reproduce(tiny_config(), tmp_path / "ds", scheduler=dask_cluster["address"],
                        progress=False)
@@ -251,7 +251,8 @@ def test_local_cluster_listens_on_loopback_only() -> None:
     listen beyond 127.0.0.1 (scheduler, dashboard if bokeh is installed, workers, nannies)."""
     import psutil
 
-    from drumrheo.ensemble import _close, _connect
+    from drumrheo.sim.cluster import close as _close
+    from drumrheo.sim.cluster import connect as _connect
 
     client, cluster, _ = _connect(None, 2, 1, None)
     try:
@@ -275,8 +276,8 @@ def test_tls_scheduler(tmp_path: Path) -> None:
     pytest.importorskip("cryptography", reason="Security.temporary() makes the certificates")
     from distributed.security import Security
 
-    from drumrheo import ensemble as sim_mod
     from drumrheo.errors import DrumrheoError
+    from drumrheo.sim import cluster as sim_mod
 
     temp = Security.temporary()  # one self-signed certificate and key, PEM text
     ca, cert, key = tmp_path / "ca.pem", tmp_path / "cert.pem", tmp_path / "key.pem"
@@ -307,8 +308,8 @@ def test_tls_scheduler(tmp_path: Path) -> None:
 
 def test_reproduce_stops_before_the_analysis_when_a_run_failed(
         tmp_path: Path, dask_cluster: dict[str, Any]) -> None:
-    from drumrheo.campaign import reproduce
     from drumrheo.errors import SimulationError
+    from drumrheo.sim.campaign import reproduce
 
     def broken(config: dict[str, Any], out: Path, rpm: float, run: int, **kw: Any) -> Any:
         raise ValueError(f"no engine today for {rpm:g} rpm")
@@ -376,7 +377,7 @@ def test_ctrl_c_stops_the_runs_cleanly_and_a_rerun_resumes(tmp_path: Path) -> No
 def test_progress_sums_the_runs_steps() -> None:
     """The bar's arithmetic: estimates until a run reports its own total, finished runs count in
     full, failed ones stop counting towards the total (so the ETA does not wait for them)."""
-    from drumrheo.ensemble import _Progress
+    from drumrheo.sim.progress import ProgressBar as _Progress
 
     bar = _Progress(["60/0", "60/1"], {"60/0": 1000.0, "60/1": 1000.0}, enabled=False)
     bar.handle((0.0, {"key": "60/0", "phase": "recording", "step": 300, "total_steps": 1200}))

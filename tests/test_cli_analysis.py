@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from drumrheo import synthetic as sy
 from drumrheo.cli import main
+from drumrheo.data import synthetic as sy
 
 
 @pytest.fixture(scope="module")

@@ -11,15 +11,10 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from drumrheo import synthetic as sy
-from drumrheo.dataset import (
-    CONTACTS_SCHEMA,
-    GRAINS_SCHEMA,
-    STATS_SCHEMA,
-    dataset_info,
-    format_info,
-    open_dataset,
-)
+from drumrheo.data import synthetic as sy
+from drumrheo.data.dataset import open_dataset
+from drumrheo.data.info import dataset_info, format_info
+from drumrheo.data.schemas import CONTACTS_SCHEMA, GRAINS_SCHEMA, STATS_SCHEMA
 from drumrheo.errors import DatasetError
 
 

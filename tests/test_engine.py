@@ -11,7 +11,7 @@ import pytest
 
 from drumrheo import ConfigError, SimulationError
 from drumrheo.config import load_config, preset_names, run_seed, steps_per_frame
-from drumrheo.engine import Simulation
+from drumrheo.sim.engine import Simulation
 
 SMALL = {"grains": {"n": 80}, "drum": {"radius": 0.025, "rpm": [24.0]}}
 
@@ -123,7 +123,7 @@ def test_corrupt_state_is_refused_with_one_line() -> None:
 def test_ctrl_c_interrupts_advance_within_a_second() -> None:
     code = (
         "import os, signal, threading, time\n"
-        "from drumrheo.engine import Simulation\n"
+        "from drumrheo.sim.engine import Simulation\n"
         "s = Simulation('quick', seed=1)\n"
         "threading.Timer(1.0, lambda: os.kill(os.getpid(), signal.SIGINT)).start()\n"
         "t = time.monotonic()\n"

@@ -21,23 +21,15 @@ import pyarrow.parquet as pq
 import pytest
 
 from drumrheo import _core
-from drumrheo import synthetic as sy
-from drumrheo.dataset import open_dataset
+from drumrheo.data import synthetic as sy
+from drumrheo.data.dataset import open_dataset
 from drumrheo.errors import DatasetError
-from drumrheo.fields import (
-    _RAW_COLUMNS,
-    OVERLAP_COLUMNS,
-    SUM_COLUMNS,
-    _field_sums_native,
-    _speed_info,
-    _surface_pass,
-    _surface_pass_native,
-    accumulate,
-    field_sums_query,
-    grain_scale_fields,
-    measure_surface,
-)
-from drumrheo.tensors import FIELD_COLUMNS
+from drumrheo.fields import grain_scale_fields, native, reference
+from drumrheo.fields.accumulate import accumulate
+from drumrheo.fields.reference import field_sums_query
+from drumrheo.fields.sums import OVERLAP_COLUMNS, RAW_COLUMNS, SUM_COLUMNS
+from drumrheo.fields.surface import measure_surface, speed_info
+from drumrheo.fields.tensors import FIELD_COLUMNS
 
 RTOL = 1e-12
 
@@ -79,7 +71,7 @@ def flowing(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_raw_sums_agree_with_polars(jittered: Path, cell: float, exact: bool) -> None:
     ds = open_dataset(jittered)
     for rpm in ds.speeds:
-        info = measure_surface(ds, _speed_info(ds, rpm), kernel="polars")
+        info = measure_surface(ds, speed_info(ds, rpm), kernel="polars")
         files = ds.files("grains", rpm)
         ref = field_sums_query(ds.scan("grains", rpm), info, cell, exact=exact)  # type: ignore[arg-type]
         ref = ref.collect()
@@ -92,11 +84,11 @@ def test_raw_sums_agree_with_polars(jittered: Path, cell: float, exact: bool) ->
                 (key % (1 << bits) - half).cast(pl.Int32).alias("iz"),
             )
         ref = ref.sort("run", "ix", "iz")
-        nat = _field_sums_native(files, info, cell, exact, threads=2)
+        nat = native.field_sums(files, info, cell, exact, threads=2)
         assert nat.height == ref.height > 100
         for k in ("run", "ix", "iz", "n"):
             assert nat[k].to_list() == ref[k].to_list(), k
-        for k in _RAW_COLUMNS[1:] + (OVERLAP_COLUMNS if exact else ()):
+        for k in RAW_COLUMNS[1:] + (OVERLAP_COLUMNS if exact else ()):
             _close(ref[k].to_numpy(), nat[k].to_numpy())
         if not exact:
             assert all((nat[k] == 0).all() for k in OVERLAP_COLUMNS)
@@ -105,9 +97,9 @@ def test_raw_sums_agree_with_polars(jittered: Path, cell: float, exact: bool) ->
 def test_surface_pass_agrees_with_polars(jittered: Path) -> None:
     ds = open_dataset(jittered)
     for rpm in ds.speeds:
-        info = _speed_info(ds, rpm)
-        f_ref, g_ref = _surface_pass(ds, info)
-        f_nat, g_nat = _surface_pass_native(ds, info, threads=2)
+        info = speed_info(ds, rpm)
+        f_ref, g_ref = reference.surface_pass(ds, info)
+        f_nat, g_nat = native.surface_pass(ds, info, threads=2)
         assert f_nat.sort("run").rows() == f_ref.sort("run").rows()
         g_ref = g_ref.sort("jx", "jy")
         g_nat = g_nat.sort("jx", "jy")
@@ -115,8 +107,8 @@ def test_surface_pass_agrees_with_polars(jittered: Path) -> None:
         assert g_nat["jy"].to_list() == g_ref["jy"].to_list()
         for k in ("area_d2", "ax", "ay", "r_max_d"):
             _close(g_ref[k].to_numpy(), g_nat[k].to_numpy(), rtol=1e-14)
-        a = measure_surface(ds, _speed_info(ds, rpm), kernel="polars")
-        b = measure_surface(ds, _speed_info(ds, rpm), kernel="native")
+        a = measure_surface(ds, speed_info(ds, rpm), kernel="polars")
+        b = measure_surface(ds, speed_info(ds, rpm), kernel="native")
         assert b.surface_angle_deg == pytest.approx(a.surface_angle_deg, abs=1e-9)
         assert b.frames_per_run == a.frames_per_run
         assert b.extent_d == a.extent_d
@@ -300,7 +292,7 @@ def test_page_decoder_reads_what_arrow_reads(tmp_path: Path, layout: str) -> Non
     assert ref["timing"]["arrow_items"] == ref["timing"]["items"] >= 1
     assert auto["timing"]["arrow_items"] == 0
     assert auto["n"].sum() == 20_000
-    for k in ("run", "ix", "iz", "n", *_RAW_COLUMNS[1:], *OVERLAP_COLUMNS):
+    for k in ("run", "ix", "iz", "n", *RAW_COLUMNS[1:], *OVERLAP_COLUMNS):
         assert np.array_equal(auto[k], ref[k]), k
     s_auto = _core.surface_sums([str(path)], [3], 3.3e-3)
     s_ref = _core.surface_sums([str(path)], [3], 3.3e-3, decoder="arrow")
@@ -358,7 +350,7 @@ def test_corrupt_pages_give_errors_never_a_crash(tmp_path: Path) -> None:
 
 
 def test_a_corrupt_file_in_a_dataset_is_one_line_through_the_api(tmp_path: Path) -> None:
-    """Through grain_scale_fields: the dataset's footers pass drumrheo.dataset's checks, the
+    """Through grain_scale_fields: the dataset's footers pass drumrheo.data.dataset's checks, the
     damage is inside a column chunk, so the kernel finds it and names the file."""
     root = _jittered(tmp_path / "ds", runs=1, n_frames=2, parts=1, speeds=(6.0,))
     path = next((root / "grains").rglob("*.parquet"))

@@ -17,9 +17,11 @@ import polars as pl
 import pytest
 from scipy import integrate
 
-from drumrheo import synthetic as sy
-from drumrheo.fields import add_overlap_primitives, analysis_basis, grain_scale_fields
-from drumrheo.tensors import FIELD_COLUMNS
+from drumrheo.data import synthetic as sy
+from drumrheo.data.frame import analysis_basis
+from drumrheo.fields import grain_scale_fields
+from drumrheo.fields.reference import add_overlap_primitives
+from drumrheo.fields.tensors import FIELD_COLUMNS
 
 DRUM = sy.SyntheticDrum()
 D = DRUM.mean_diameter

@@ -10,11 +10,13 @@ import pytest
 from matplotlib.figure import Figure
 from PIL import Image
 
-from drumrheo import synthetic as sy
 from drumrheo.analysis import analyze
+from drumrheo.data import synthetic as sy
 from drumrheo.errors import DatasetError
-from drumrheo.figures import FIGURES, load_results, render_figures
-from drumrheo.tensors import FIELD_COLUMNS
+from drumrheo.fields.tensors import FIELD_COLUMNS
+from drumrheo.report.figures import FIGURES
+from drumrheo.report.render import render_figures
+from drumrheo.report.results import load_results
 
 
 @pytest.fixture(scope="module")

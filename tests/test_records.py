@@ -23,9 +23,10 @@ import pytest
 
 import drumrheo
 from drumrheo.config import load_config, run_seed, steps_per_frame
-from drumrheo.dataset import SCHEMAS, rpm_label
+from drumrheo.data.paths import checkpoint_path, manifest_path, rpm_label
+from drumrheo.data.schemas import SCHEMAS
 from drumrheo.errors import ConfigError, DatasetError
-from drumrheo.runner import checkpoint_path, manifest_path, prepare_output, run_one
+from drumrheo.sim.runner import prepare_output, run_one
 
 RPM = 24.0
 N_FRAMES = 20
@@ -248,6 +249,14 @@ def test_rpm_labels_match_the_engine() -> None:
     core: Any = importlib.import_module("drumrheo._core")
     for rpm in (6.0, 2.5, 12.0, 0.5, 1 / 3, 1234567.0, 1e-5, -6.0):
         assert core.rpm_label(rpm) == rpm_label(rpm) == f"{rpm:g}"
+
+
+def test_checkpoint_paths_match_the_engine(tmp_path: Path) -> None:
+    """drumrheo.data.paths spells the checkpoint path as rust/protocol.rs does."""
+    core: Any = importlib.import_module("drumrheo._core")
+    for rpm, run in ((6.0, 0), (2.5, 3), (1 / 3, 12)):
+        assert Path(core.checkpoint_path(str(tmp_path), rpm, run)) == checkpoint_path(
+            tmp_path, rpm, run)
 
 
 # --- errors: one line, the right class, exit 2 through the CLI -------------------------------

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drumrheo import synthetic as sy
+from drumrheo.data import synthetic as sy
 from drumrheo.fields import grain_scale_fields
-from drumrheo.rheology import fit_mu_of_i, jop_mu, rheology_fits
+from drumrheo.rheology.fits import fit_mu_of_i, jop_mu, rheology_fits
 
 DRUM = sy.SyntheticDrum()
 D = DRUM.mean_diameter

@@ -23,9 +23,10 @@ import pyarrow.parquet as pq
 import pytest
 
 from drumrheo.config import load_config, run_seed
-from drumrheo.dataset import dataset_info
+from drumrheo.data.info import dataset_info
+from drumrheo.data.paths import checkpoint_path, manifest_path
 from drumrheo.errors import DatasetError
-from drumrheo.runner import checkpoint_path, manifest_path, run_one
+from drumrheo.sim.runner import run_one
 
 RPM = 24.0
 SEED = run_seed(1, RPM, 0)
@@ -33,7 +34,7 @@ SEED = run_seed(1, RPM, 0)
 CHILD = """
 import json, sys
 from pathlib import Path
-from drumrheo.runner import run_one
+from drumrheo.sim.runner import run_one
 
 config, out, seed = json.loads(sys.argv[1]), Path(sys.argv[2]), int(sys.argv[3])
 

@@ -1,4 +1,4 @@
-"""Grid operations of drumrheo.tensors on hand-made arrays."""
+"""Grid operations of drumrheo.fields.tensors on hand-made arrays."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from drumrheo.fields import SUM_COLUMNS, SpeedInfo, spread_overlaps
-from drumrheo.tensors import derive, masked_gradient, principal_angle_deg, wrap_deg
+from drumrheo.fields.sums import SUM_COLUMNS, SpeedInfo, spread_overlaps
+from drumrheo.fields.tensors import derive, masked_gradient, principal_angle_deg, wrap_deg
 
 
 def test_masked_gradient_centred_one_sided_and_isolated() -> None:

@@ -21,16 +21,16 @@ from drumrheo.errors import (
 __version__ = "0.1.0"
 
 _LAZY = {
-    "Simulation": "drumrheo.engine",
+    "Simulation": "drumrheo.sim.engine",
     "load_config": "drumrheo.config",
     "preset_names": "drumrheo.config",
-    "simulate": "drumrheo.ensemble",
-    "open_dataset": "drumrheo.dataset",
-    "dataset_info": "drumrheo.dataset",
-    "grain_scale_fields": "drumrheo.fields",
+    "simulate": "drumrheo.sim.ensemble",
+    "open_dataset": "drumrheo.data.dataset",
+    "dataset_info": "drumrheo.data.info",
+    "grain_scale_fields": "drumrheo.fields.grain_scale",
     "analyze": "drumrheo.analysis",
-    "render_figures": "drumrheo.figures",
-    "reproduce": "drumrheo.campaign",
+    "render_figures": "drumrheo.report.render",
+    "reproduce": "drumrheo.sim.campaign",
 }
 
 __all__ = [

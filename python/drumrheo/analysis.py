@@ -1,30 +1,29 @@
-"""`drumrheo analyze`: dataset → fields.parquet, profiles.parquet, fits.json, figures, report."""
+"""`drumrheo analyze`: the orchestration of the analysis, dataset → fields → rheology → report.
+
+Writes fields.parquet, profiles.parquet, fits.json, summary.json (`drumrheo.report.results`),
+then figures and report.html. Reads Parquet only: it never needs the engine.
+"""
 
 from __future__ import annotations
 
-import json
-import math
 import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
-from drumrheo.dataset import Dataset, dataset_info, open_dataset
-from drumrheo.fields import grain_scale_fields
-from drumrheo.profiles import x0_slice
-from drumrheo.rheology import rheology_fits
-
-
-def _clean(obj: Any) -> Any:
-    """JSON-safe: NaN/inf → None."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_clean(v) for v in obj]
-    return obj
+from drumrheo.data.dataset import Dataset, open_dataset
+from drumrheo.data.info import dataset_info
+from drumrheo.data.paths import config_path, results_path
+from drumrheo.fields.grain_scale import grain_scale_fields
+from drumrheo.report.results import (
+    FIELDS_FILE,
+    FITS_FILE,
+    PROFILES_FILE,
+    SUMMARY_FILE,
+    write_json,
+)
+from drumrheo.rheology.fits import rheology_fits
+from drumrheo.rheology.profiles import x0_slice
 
 
 def _progress_fn(progress: bool | Callable[[str], None]) -> Callable[[str], None] | None:
@@ -48,29 +47,28 @@ def analyze(
     """Run the whole analysis; return the results directory (default DATASET/results)."""
     say = _progress_fn(progress)
     ds = open_dataset(dataset)
-    results = Path(out) if out is not None else ds.root / "results"
+    results = Path(out) if out is not None else results_path(ds.root)
     results.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     gsf = grain_scale_fields(ds, cell, strain_rate_convention=strain_rate_convention,
                              progress=say)
     t_fields = time.perf_counter() - t0
-    gsf.write(results / "fields.parquet")
-    x0_slice(gsf.fields).write_parquet(results / "profiles.parquet")
+    gsf.write(results / FIELDS_FILE)
+    x0_slice(gsf.fields).write_parquet(results / PROFILES_FILE)
     if say:
         say("fits")
     fits = rheology_fits(gsf, n_boot=n_boot)
-    (results / "fits.json").write_text(json.dumps(_clean(fits), indent=1))
-    info = dataset_info(ds.root)
-    config = (ds.root / "config.toml").read_text() if (ds.root / "config.toml").exists() else ""
+    write_json(results / FITS_FILE, fits)
+    config = config_path(ds.root)
     summary = {
-        "dataset": info,
-        "config_toml": config,
+        "dataset": dataset_info(ds.root),
+        "config_toml": config.read_text() if config.exists() else "",
         "fields": gsf.metadata(),
         "timing_s": {"fields": t_fields, "total": time.perf_counter() - t0},
     }
-    (results / "summary.json").write_text(json.dumps(_clean(summary), indent=1))
+    write_json(results / SUMMARY_FILE, summary)
     if figures:
-        from drumrheo.figures import render_figures
+        from drumrheo.report.render import render_figures  # matplotlib only when drawing
 
         if say:
             say("figures and report")

@@ -87,7 +87,7 @@ def _build_parser() -> argparse.ArgumentParser:
 
 def _run(args: argparse.Namespace) -> int:
     if args.command == "simulate":
-        from drumrheo.ensemble import simulate
+        from drumrheo.sim.ensemble import simulate
 
         summary = simulate(
             args.preset if args.preset is not None else args.config,
@@ -116,13 +116,13 @@ def _run(args: argparse.Namespace) -> int:
         print(f"results written to {results}")
         return 0
     if args.command == "figures":
-        from drumrheo.figures import render_figures
+        from drumrheo.report.render import render_figures
 
         report = render_figures(args.results)
         print(f"report: {report}")
         return 0
     if args.command == "reproduce":
-        from drumrheo.campaign import reproduce
+        from drumrheo.sim.campaign import reproduce
 
         report = reproduce(
             args.preset,
@@ -137,7 +137,7 @@ def _run(args: argparse.Namespace) -> int:
         print(f"report: {report}")
         return 0
     if args.command == "info":
-        from drumrheo.dataset import dataset_info, format_info
+        from drumrheo.data.info import dataset_info, format_info
 
         print(format_info(dataset_info(args.dataset)))
         return 0

@@ -6,10 +6,10 @@ import base64
 import html
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-if TYPE_CHECKING:
-    from drumrheo.figures import Results
+from drumrheo.data.info import format_info
+from drumrheo.report.results import REPORT_FILE, Results
 
 
 def _fmt(v: Any, digits: int = 4) -> str:
@@ -52,8 +52,6 @@ def fit_table(fits: dict[str, Any]) -> str:
 
 
 def write_report(r: Results, figures: list[Path]) -> Path:
-    from drumrheo.dataset import format_info
-
     summary = r.summary
     info = summary.get("dataset")
     dataset_text = format_info(info) if info else "(no summary.json)"
@@ -90,6 +88,6 @@ Intervals are 95 % bootstrap intervals over runs.</p>
 <pre>{html.escape(summary.get('config_toml') or '(no config.toml)')}</pre>
 </body></html>
 """
-    path = r.root / "report.html"
+    path = r.root / REPORT_FILE
     path.write_text(body, encoding="utf-8")
     return path

@@ -1,6 +1,7 @@
 """`drumrheo reproduce`: the whole study in one call — simulate, analyze, figures, report.
 
-Each stage is the public function a notebook would call (`drumrheo.ensemble`, `drumrheo.analysis`),
+Each stage is the public function a notebook would call (`drumrheo.sim.ensemble.simulate`,
+`drumrheo.analysis.analyze`),
 so this module only chains them, stops when a run failed (a report over part of an ensemble would
 silently change its statistics), and records how long each stage took. Rerunning after a failure
 or Ctrl-C resumes: complete runs are skipped.
@@ -15,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from drumrheo.config import ConfigSource, load_config, preset_names
+from drumrheo.data.paths import results_path
 from drumrheo.errors import ConfigError, SimulationError
 
 
@@ -37,12 +39,15 @@ def reproduce(
     ``preset`` names a shipped preset (``quick``, ``paper``); a TOML path or a config dict works
     too (then ``out`` is required). ``out`` defaults to ``drumrheo-<preset>``; the dataset goes
     there and the analysis to ``OUT/results``. ``scheduler`` and ``workers`` are those of
-    `drumrheo.ensemble.simulate`, as are any further keywords (``security``, ``tls_ca_file``,
+    `drumrheo.sim.ensemble.simulate`, as are any further keywords (``security``, ``tls_ca_file``,
     ``threads``, …). Raises
     `SimulationError` naming the failed runs if any run failed (the complete ones are kept).
     """
+    # The top of the data flow: the simulation, then the analysis of what it wrote (imported
+    # here, so that importing drumrheo.sim never pulls in the analysis).
     from drumrheo.analysis import analyze
-    from drumrheo.ensemble import simulate
+    from drumrheo.report.results import REPORT_FILE
+    from drumrheo.sim.ensemble import simulate
 
     names = preset_names()
     is_name = isinstance(preset, str) and not preset.endswith(".toml")
@@ -68,7 +73,7 @@ def reproduce(
         )
     _say(progress, "analyzing")
     t1 = time.perf_counter()
-    results = analyze(summary.out, summary.out / "results", progress=progress)
+    results = analyze(summary.out, results_path(summary.out), progress=progress)
     t_ana = time.perf_counter() - t1
     timing = {
         "preset": preset if is_name else config.get("preset"),
@@ -82,6 +87,6 @@ def reproduce(
         "run_wall_s": {r.label: r.wall_s for r in summary.results if r.status == "done"},
     }
     (results / "reproduce.json").write_text(json.dumps(timing, indent=1))
-    report = results / "report.html"
+    report = results / REPORT_FILE
     _say(progress, f"done in {timing['total_s']:.0f} s")
     return report

@@ -1,17 +1,13 @@
-"""Figures 1–6 of PHYSICS.md §5 (matplotlib, Agg) and `drumrheo figures RESULTS`.
+"""Figures 1–6 of PHYSICS.md §5 (matplotlib, Agg).
 
 Every figure function takes the analysis results and returns a Figure (never shows it); speeds
 are colour-coded the same way everywhere; the strain-rate convention is written on every axis
-that depends on it. :func:`render_figures` writes ``figures/fig<k>_*.png`` at 150 dpi, the tables
-behind them as CSV, and ``report.html``.
+that depends on it. `drumrheo.report.render.render_figures` writes them to files.
 """
 
 from __future__ import annotations
 
-import json
 import math
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import matplotlib
@@ -20,11 +16,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import polars as pl
-import pyarrow.parquet as pq
 from matplotlib.figure import Figure
 
-from drumrheo.errors import DatasetError
-from drumrheo.rheology import jop_mu
+from drumrheo.data.paths import rpm_label
+from drumrheo.report.results import Results
+from drumrheo.rheology.fits import jop_mu
 
 DPI = 150
 CONVENTION_LABEL = {
@@ -33,53 +29,19 @@ CONVENTION_LABEL = {
 }
 
 
-@dataclass
-class Results:
-    """What `drumrheo analyze` wrote, loaded back."""
+def _colour(r: Results, rpm: float) -> Any:
+    """The colour of a speed, the same in every figure."""
+    return plt.get_cmap("viridis")(0.15 + 0.7 * r.speeds.index(rpm) / max(1, len(r.speeds) - 1))
 
-    root: Path
-    fields: pl.DataFrame
-    profiles: pl.DataFrame
-    fits: dict[str, Any]
-    meta: dict[str, Any]
-    summary: dict[str, Any]
 
-    @property
-    def speeds(self) -> list[float]:
-        return sorted(set(self.fields["rpm"].to_list()))
-
-    @property
-    def convention(self) -> str:
-        return str(self.meta.get("strain_rate_convention", "study"))
-
-    def colour(self, rpm: float) -> Any:
-        return plt.get_cmap("viridis")(
-            0.15 + 0.7 * self.speeds.index(rpm) / max(1, len(self.speeds) - 1))
-
-    def i_label(self) -> str:
-        return f"I = |γ̇ᵈ| d / √(P/ρ)  ({CONVENTION_LABEL[self.convention]})"
+def _i_label(r: Results) -> str:
+    return f"I = |γ̇ᵈ| d / √(P/ρ)  ({CONVENTION_LABEL[r.convention]})"
 
 
 def _legend(ax: Any) -> None:
     """A legend only where something is labelled (a tiny drum may have no creep fit to show)."""
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8)
-
-
-def load_results(results_dir: str | Path) -> Results:
-    root = Path(results_dir)
-    needed = ["fields.parquet", "profiles.parquet", "fits.json"]
-    missing = [n for n in needed if not (root / n).exists()]
-    if missing:
-        raise DatasetError(f"{root}: not an analysis results directory (missing "
-                           f"{', '.join(missing)}; run `drumrheo analyze` first)")
-    raw = pq.read_schema(root / "fields.parquet").metadata or {}
-    meta = json.loads(raw.get(b"drumrheo", b"{}"))
-    summary_path = root / "summary.json"
-    summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
-    return Results(root, pl.read_parquet(root / "fields.parquet"),
-                   pl.read_parquet(root / "profiles.parquet"),
-                   json.loads((root / "fits.json").read_text()), meta, summary)
 
 
 def _grid(f: pl.DataFrame, column: str) -> tuple[np.ndarray, list[float]]:
@@ -113,7 +75,7 @@ def _valid(f: pl.DataFrame, *cols: str) -> pl.DataFrame:
 
 
 def _speed_label(rpm: float) -> str:
-    return f"{rpm:g} rpm"
+    return f"{rpm_label(rpm)} rpm"
 
 
 def figure_1(r: Results) -> Figure:
@@ -125,8 +87,8 @@ def figure_1(r: Results) -> Figure:
     axes[0, 0].set_title(f"u_x map, {_speed_label(top)}")
     for rpm in r.speeds:
         p = r.profiles.filter(pl.col("rpm") == rpm)
-        c = r.colour(rpm)
-        fit = r.fits.get(f"{rpm:g}", {})
+        c = _colour(r, rpm)
+        fit = r.fits.get(rpm_label(rpm), {})
         z, u = p["z_d"].to_numpy(), p["ux"].to_numpy()
         axes[0, 1].plot(u, z, "o", ms=3, color=c, label=_speed_label(rpm))
         axes[1, 0].semilogx(np.where(u > 0, u, np.nan), z, "o", ms=3, color=c)
@@ -176,17 +138,17 @@ def _friction_panels(r: Results, column: str, ylabel: str, with_fit: bool, numbe
             for rpm in r.speeds:
                 d = _valid(data.filter(pl.col("rpm") == rpm), column, "I")
                 ax.plot(d["I"].to_numpy(), d[column].to_numpy(), "o", ms=2.5, alpha=0.6,
-                        color=r.colour(rpm), label=_speed_label(rpm))
-                fit = r.fits.get(f"{rpm:g}", {}).get("mu_fit" if row == 0 else "mu_fit_x0")
+                        color=_colour(r, rpm), label=_speed_label(rpm))
+                fit = r.fits.get(rpm_label(rpm), {}).get("mu_fit" if row == 0 else "mu_fit_x0")
                 if with_fit and fit and all(fit[k]["value"] for k in ("mu_s", "mu_2", "I0")):
                     i_all = d["I"].to_numpy()
                     if i_all.size:
                         ii = np.logspace(math.log10(i_all.min()), math.log10(i_all.max()), 100)
                         ax.plot(ii, jop_mu(ii, fit["mu_s"]["value"], fit["mu_2"]["value"],
-                                           fit["I0"]["value"]), "-", color=r.colour(rpm))
+                                           fit["I0"]["value"]), "-", color=_colour(r, rpm))
             if log:
                 ax.set_xscale("log")
-            ax.set_xlabel(r.i_label() if row == 1 else "I" + (" (log)" if log else ""))
+            ax.set_xlabel(_i_label(r) if row == 1 else "I" + (" (log)" if log else ""))
             ax.set_ylabel(ylabel)
             ax.set_title(f"{where}, {'log' if log else 'linear'} I")
     _legend(axes[0, 0])
@@ -212,17 +174,17 @@ def figure_4(r: Results) -> Figure:
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
     for rpm in r.speeds:
         d = _valid(r.fields.filter(pl.col("rpm") == rpm), "I", "nu")
-        c = r.colour(rpm)
+        c = _colour(r, rpm)
         axes[0].semilogx(d["I"].to_numpy(), d["nu"].to_numpy(), "o", ms=2.5, alpha=0.6,
                          color=c, label=_speed_label(rpm))
-        nf = r.fits.get(f"{rpm:g}", {}).get("nu_fit")
+        nf = r.fits.get(rpm_label(rpm), {}).get("nu_fit")
         if nf and nf["nu_max"]["value"] is not None and d.height:
             ii = np.logspace(math.log10(d["I"].min()), math.log10(d["I"].max()), 50)  # type: ignore[arg-type]
             axes[0].semilogx(ii, nf["nu_max"]["value"] - nf["a"]["value"] * ii, "-", color=c)
         t = _valid(r.fields.filter(pl.col("rpm") == rpm), "I", "dtheta")
         axes[1].semilogx(t["I"].to_numpy(), t["dtheta"].to_numpy(), "o", ms=2.5, alpha=0.6,
                          color=c, label=_speed_label(rpm))
-    axes[0].set_xlabel(r.i_label())
+    axes[0].set_xlabel(_i_label(r))
     axes[0].set_ylabel("ν")
     axes[0].set_title("ν(I), line: ν_max − a I")
     _legend(axes[0])
@@ -240,7 +202,7 @@ def figure_5(r: Results, rpm: float | None = None) -> Figure:
     """Map of |τ|/P − μ(I, x = 0) at one speed; δθ vs I coloured by x."""
     rpm = r.speeds[len(r.speeds) // 2] if rpm is None else rpm
     f = r.fields.filter(pl.col("rpm") == rpm)
-    fit = r.fits.get(f"{rpm:g}", {}).get("mu_fit_x0", {})
+    fit = r.fits.get(rpm_label(rpm), {}).get("mu_fit_x0", {})
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
     if fit and all(fit.get(k, {}).get("value") for k in ("mu_s", "mu_2", "I0")):
         law = jop_mu(np.maximum(f["I"].to_numpy(), 1e-300), fit["mu_s"]["value"],
@@ -256,7 +218,7 @@ def figure_5(r: Results, rpm: float | None = None) -> Figure:
                          s=6, cmap="coolwarm")
     axes[1].set_xscale("log")
     fig.colorbar(sc, ax=axes[1], label="x / d")
-    axes[1].set_xlabel(r.i_label())
+    axes[1].set_xlabel(_i_label(r))
     axes[1].set_ylabel("δθ, degrees")
     axes[1].set_ylim(-90, 90)
     fig.suptitle("Figure 5 — where μ(I) holds")
@@ -294,22 +256,3 @@ FIGURES = (
     ("fig5_mu_departure", figure_5),
     ("fig6_dtheta_deformation_maps", figure_6),
 )
-
-
-def render_figures(results_dir: str | Path) -> Path:
-    """Write figures/*.png (150 dpi), the tables behind them, and report.html; return its path."""
-    from drumrheo.report import write_report
-
-    r = load_results(results_dir)
-    out = r.root / "figures"
-    out.mkdir(exist_ok=True)
-    paths = []
-    for name, fn in FIGURES:
-        fig = fn(r)
-        path = out / f"{name}.png"
-        fig.savefig(path, dpi=DPI)
-        plt.close(fig)
-        paths.append(path)
-    r.profiles.write_csv(out / "profiles_x0.csv")
-    r.fields.write_csv(out / "fields.csv")
-    return write_report(r, paths)

@@ -19,8 +19,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from drumrheo.dataset import GRAINS_SCHEMA, METADATA_KEY, SCHEMA_VERSION, STATS_SCHEMA, rpm_label
-from drumrheo.fields import analysis_basis
+from drumrheo.data.frame import analysis_basis
+from drumrheo.data.paths import config_path, manifest_path, part_name, rpm_label, run_dir
+from drumrheo.data.schemas import GRAINS_SCHEMA, METADATA_KEY, SCHEMA_VERSION, STATS_SCHEMA
 
 
 @dataclass(frozen=True)
@@ -200,10 +201,11 @@ def write_parts(directory: Path, table: pa.Table, parts: int, compression: str =
     n = table.num_rows
     bounds = np.linspace(0, n, parts + 1).astype(int)
     for k in range(parts):
-        tmp = directory / f"part-{k}.parquet.tmp"
+        final = directory / part_name(k)
+        tmp = final.with_name(final.name + ".tmp")
         pq.write_table(table.slice(bounds[k], bounds[k + 1] - bounds[k]), tmp,
                        compression=compression, **options)
-        tmp.rename(directory / f"part-{k}.parquet")
+        tmp.rename(final)
 
 
 def write_run(
@@ -230,13 +232,13 @@ def write_run(
     period = 60.0 / abs(rpm) if rpm else 1.0
     dt_frame = period / n_frames
     table = frames if isinstance(frames, pa.Table) else grains_table(frames, dt_frame)
-    tail = Path(f"rpm={rpm_label(rpm)}") / f"run={run}"
-    write_parts(root / "grains" / tail, _with_meta(table, meta), parts, compression,
+    write_parts(run_dir(root, "grains", rpm, run), _with_meta(table, meta), parts, compression,
                 **dict(parquet_options or {}))
     if stats:
-        write_parts(root / "stats" / tail, _with_meta(stats_table(n_frames, dt_frame), meta), 1)
+        write_parts(run_dir(root, "stats", rpm, run),
+                    _with_meta(stats_table(n_frames, dt_frame), meta), 1)
     if manifest:
-        path = root / "runs" / f"rpm={rpm_label(rpm)}" / f"run={run}.json"
+        path = manifest_path(root, rpm, run)
         path.parent.mkdir(parents=True, exist_ok=True)
         body = {"rpm": float(rpm), "run": run, "seed": seed, "complete": complete,
                 "config": meta["config"]}
@@ -249,14 +251,14 @@ def write_config(root: str | Path, drum: SyntheticDrum, speeds: Iterable[float],
     """A minimal config.toml describing the synthetic campaign."""
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
-    rpm = ", ".join(f"{s:g}" for s in speeds)
+    rpm = ", ".join(rpm_label(s) for s in speeds)
     text = (
-        "# synthetic dataset written by drumrheo.synthetic\n"
+        "# synthetic dataset written by drumrheo.data.synthetic\n"
         f"[drum]\nradius = {drum.drum_radius!r}\n\n"
         f"[grains]\nmean_diameter = {drum.mean_diameter!r}\ndensity = {drum.density!r}\n\n"
         f"[campaign]\nrpm = [{rpm}]\nruns = {runs}\nframes = {n_frames}\n"
     )
-    path = root / "config.toml"
+    path = config_path(root)
     path.write_text(text)
     return path
 

@@ -1,6 +1,6 @@
 """From additive cell sums to fields on the grid (numpy): PHYSICS.md §4 literally.
 
-Input: the per-(run, cell) sums of :mod:`drumrheo.fields`, stacked as dense arrays
+Input: the per-(run, cell) sums of :mod:`drumrheo.fields.sums`, stacked as dense arrays
 ``[run, ix, iz]`` with a one-cell border (the exact overlaps spill into it). Runs are combined by
 a weighted sum over the run axis (weights 1 for the plain average, bootstrap multiplicities for
 confidence intervals), then everything is derived on the 2-D grid:
@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import polars as pl
 
-from drumrheo.fields import SUM_COLUMNS, CellSums, SpeedInfo, spread_overlaps
+from drumrheo.fields.sums import SUM_COLUMNS, CellSums, SpeedInfo, spread_overlaps
 
 FIELD_COLUMNS = (
     "rpm", "ix", "iz", "x_d", "z_d", "n_samples", "nu", "ux", "uz", "ux_lab", "uz_lab",

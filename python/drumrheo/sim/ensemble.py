@@ -11,10 +11,7 @@ Why results do not depend on scheduling: a run's seed is ``run_seed(base seed, r
 function of those three numbers only, and the engine's results do not depend on its thread count,
 so any worker can run any task and the bytes come out the same.
 
-Progress travels as Dask events: each run's progress callback logs a small dict under one topic
-(at most a few per second), the scheduler relays it to the client, and the client sums the steps
-of all runs into one tqdm bar. Events ride the connections the cluster already has, so this works
-the same on a LocalCluster and across machines.
+Progress travels as Dask events (`drumrheo.sim.progress`); the cluster is `drumrheo.sim.cluster`.
 
 Failures stay local: a task catches its run's exception and returns it as a failed result, so one
 bad run never cancels the others; a worker that dies shows up as an errored future and is reported
@@ -30,12 +27,8 @@ client's signal at all.
 
 from __future__ import annotations
 
-import logging
-import math
 import os
-import signal
 import sys
-import threading
 import time
 import traceback
 import uuid
@@ -45,18 +38,16 @@ from pathlib import Path
 from typing import Any
 
 from drumrheo.config import ConfigSource, load_config, run_seed, steps_per_frame
+from drumrheo.data.manifest import read_manifest
+from drumrheo.data.paths import manifest_path, rpm_label, run_label
 from drumrheo.errors import ConfigError, DrumrheoError
+from drumrheo.sim.cluster import close, connect, security_of
+from drumrheo.sim.progress import ProgressBar, plain, publisher, stopped
 
 RunFn = Callable[..., Mapping[str, Any]]
 
-#: Seconds between two progress events of one run (the last one is always sent).
-PROGRESS_INTERVAL_S = 0.5
-#: Seconds between two looks of a run at the campaign's stop flag.
-STOP_POLL_S = 2.0
 #: Seconds the client waits, after Ctrl-C, for running runs to stop cleanly.
 STOP_GRACE_S = 20.0
-#: Seconds the client waits for a remote scheduler to answer.
-CONNECT_TIMEOUT_S = 30
 
 
 @dataclass
@@ -80,7 +71,7 @@ class RunResult:
 
     @property
     def label(self) -> str:
-        return f"rpm={self.rpm:g}/run={self.run}"
+        return run_label(self.rpm, self.run)
 
 
 @dataclass
@@ -128,73 +119,12 @@ class SimulationSummary:
 
 
 def _complete_manifest(out: Path, rpm: float, run: int) -> dict[str, Any] | None:
-    from drumrheo.runner import manifest_path, read_manifest
-
     try:
         body = read_manifest(manifest_path(out, rpm, run))
     except DrumrheoError:  # damaged: let the run itself decide (and say so)
         return None
     return body if body is not None and body.get("complete") is True else None
 
-
-def _plain(value: Any) -> Any:
-    """msgpack-safe copy of a progress value (numbers, strings, lists, dicts)."""
-    if isinstance(value, bool | int | str) or value is None:
-        return value
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, Mapping):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        return str(value)
-
-
-def _publisher(
-    topic: str | None, key: str, stop_event: str | None
-) -> Callable[..., str | None] | None:
-    """The progress callback of one run on this worker: logs throttled events under ``topic``
-    and answers ``"stop"`` (run_one's clean stop) once the client has set ``stop_event``."""
-    if topic is None and stop_event is None:
-        return None
-    from distributed import Event, get_worker
-
-    try:
-        worker = get_worker()
-    except ValueError:  # not on a worker (called directly): nothing to feed, nobody to stop us
-        return None
-    last = [0.0, time.monotonic()]
-    stop: list[Any] = []
-
-    def publish(info: dict[str, Any], force: bool = False) -> str | None:
-        now = time.monotonic()
-        if topic is not None and (force or now - last[0] >= PROGRESS_INTERVAL_S):
-            last[0] = now
-            worker.log_event(topic, {"key": key, **_plain(dict(info))})
-        if stop_event is not None and now - last[1] >= STOP_POLL_S:
-            last[1] = now
-            try:
-                if not stop:
-                    stop.append(Event(stop_event))
-                if stop[0].is_set():
-                    return "stop"
-            except Exception:  # the scheduler is going away: the run goes on, or is killed
-                pass
-        return None
-
-    return publish
-
-
-def _stopped(stop_event: str) -> bool:
-    from distributed import Event
-
-    try:
-        return bool(Event(stop_event).is_set())
-    except Exception:  # no scheduler to ask (called directly): not stopped
-        return False
 
 
 def run_task(
@@ -218,9 +148,9 @@ def run_task(
     import socket
 
     root = Path(out)
-    key = f"{rpm:g}/{run}"
+    key = f"{rpm_label(rpm)}/{run}"
     where = f"{socket.gethostname()}:{os.getpid()}"
-    publish = _publisher(topic, key, stop_event)
+    publish = publisher(topic, key, stop_event)
     t0 = time.perf_counter()
     result: dict[str, Any] = {"rpm": rpm, "run": run, "seed": seed, "worker": where}
     if not overwrite:
@@ -229,7 +159,7 @@ def run_task(
             if publish:
                 publish({"phase": "skipped"}, True)
             return {**result, "status": "skipped", "manifest": manifest}
-    if stop_event is not None and _stopped(stop_event):
+    if stop_event is not None and stopped(stop_event):
         return {**result, "status": "cancelled", "error": "not started (stopped)"}
     try:
         manifest = dict(
@@ -256,189 +186,10 @@ def run_task(
                 "wall_s": wall}
     if publish:
         publish({"phase": "done"}, True)
-    return {**result, "status": "done", "manifest": _plain(manifest), "wall_s": wall}
+    return {**result, "status": "done", "manifest": plain(manifest), "wall_s": wall}
 
 
 # --- the client ---------------------------------------------------------------------------------
-
-
-def _default_workers(threads: int) -> int:
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        cores = os.cpu_count() or 1
-    return max(1, cores // max(1, threads))
-
-
-def _security(
-    security: Any, tls_ca_file: str | None, tls_cert: str | None, tls_key: str | None
-) -> Any:
-    """A `distributed.security.Security` from explicit files, else None (Dask config applies)."""
-    if security is not None:
-        return security
-    if tls_ca_file or tls_cert or tls_key:
-        from distributed.security import Security
-
-        for name, path in (("tls_ca_file", tls_ca_file), ("tls_cert", tls_cert),
-                           ("tls_key", tls_key)):
-            if path is not None and not Path(path).is_file():
-                raise ConfigError(f"{name} = {path}: allowed an existing file")
-        return Security(tls_ca_file=tls_ca_file, tls_client_cert=tls_cert,
-                        tls_client_key=tls_key, require_encryption=True)
-    return None
-
-
-def dask_setup(worker: Any) -> None:
-    """Dask preload of the local cluster's workers (``preload=["drumrheo.ensemble"]``).
-
-    The worker processes share the terminal's process group, so a Ctrl-C would kill them
-    mid-step with nothing checkpointed. They ignore SIGINT instead; the client, which gets it,
-    asks the runs to stop cleanly (`_stop_runs`) and then closes the cluster.
-    """
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-def _connect(
-    scheduler: str | Path | None, workers: int | None, threads: int, security: Any
-) -> tuple[Any, Any, str]:
-    """(client, local cluster or None, description)."""
-    from distributed import Client, LocalCluster
-
-    if scheduler is None:
-        n = workers if workers is not None else _default_workers(threads)
-        if n < 1:
-            raise ConfigError(f"workers = {n}: allowed >= 1")
-        # Loopback only, scheduler and dashboard both: whoever reaches a Dask scheduler can run
-        # arbitrary code as this user. Port 0: the OS picks a free one (no clash with others).
-        cluster = LocalCluster(
-            n_workers=n,
-            threads_per_worker=1,
-            processes=True,
-            host="127.0.0.1",
-            scheduler_port=0,
-            dashboard_address="127.0.0.1:0",
-            security=security,
-            preload=[__name__],  # dask_setup: workers leave Ctrl-C to this process
-            # Runs report their own errors; Dask's warnings (e.g. on Ctrl-C, a worker killed
-            # mid-run) would only bury them.
-            silence_logs=logging.ERROR,
-        )
-        try:
-            client = Client(cluster, security=security)
-        except BaseException:
-            cluster.close()
-            raise
-        return client, cluster, f"a local Dask cluster of {n} worker(s)"
-    if workers is not None:
-        raise ConfigError(
-            f"workers = {workers}: allowed only without a scheduler (it sizes the local cluster)"
-        )
-    text = str(scheduler)
-    kwargs: dict[str, Any] = {"timeout": CONNECT_TIMEOUT_S}
-    if security is not None:
-        kwargs["security"] = security
-    if "://" in text or (":" in text and not Path(text).exists()):
-        kwargs["address"] = text
-        what = f"the Dask cluster at {text}"
-    else:
-        path = Path(text)
-        if not path.is_file():
-            raise ConfigError(
-                f"scheduler = {text}: allowed an address (tcp://HOST:PORT, tls://HOST:PORT) "
-                "or an existing scheduler file"
-            )
-        kwargs["scheduler_file"] = str(path)
-        what = f"the Dask cluster of {path}"
-    try:
-        client = Client(**kwargs)
-    except Exception as err:  # refused, timed out, TLS mismatch (a TypeError in Dask): one line
-        raise DrumrheoError(
-            f"scheduler {text}: cannot connect: {' '.join(str(err).split())}"
-        ) from None
-    return client, None, what
-
-
-def _close(client: Any, cluster: Any) -> None:
-    try:
-        client.close()
-    finally:
-        if cluster is not None:
-            cluster.close()
-
-
-class _Progress:
-    """One tqdm bar over all runs' steps, fed by events from the workers."""
-
-    def __init__(self, keys: list[str], estimates: dict[str, float], enabled: bool):
-        self.lock = threading.Lock()
-        self.total = dict(estimates)
-        self.step = dict.fromkeys(keys, 0.0)
-        self.phase: dict[str, str] = {}
-        self.bar: Any = None
-        if enabled:
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=round(sum(self.total.values())), unit="step",
-                            desc=f"simulate {len(keys)} run(s)", file=sys.stderr,
-                            dynamic_ncols=True, smoothing=0.05)
-
-    def handle(self, event: tuple[float, Any]) -> None:
-        """Subscriber of the progress topic (runs on the client's event-loop thread)."""
-        msg = event[1] if isinstance(event, tuple | list) and len(event) == 2 else event
-        if not isinstance(msg, dict) or msg.get("key") not in self.step:
-            return
-        key = msg["key"]
-        with self.lock:
-            phase = msg.get("phase")
-            if isinstance(phase, str):
-                self.phase[key] = phase
-            total = _first_number(msg, "total_steps", "steps_total", "total")
-            step = _first_number(msg, "step", "steps")
-            if total is not None and total > 0:
-                self.total[key] = total
-            if step is not None:
-                self.step[key] = max(self.step[key], min(step, self.total[key]))
-
-    def finish(self, key: str, status: str) -> None:
-        with self.lock:
-            self.phase[key] = status
-            if status in ("done", "skipped"):
-                self.step[key] = self.total[key]
-            else:  # nothing more will come: do not wait for it in the ETA
-                self.total[key] = self.step[key]
-
-    def refresh(self) -> None:
-        if self.bar is None:
-            return
-        with self.lock:
-            total = round(sum(self.total.values()))
-            done = round(sum(self.step.values()))
-            phases = list(self.phase.values())
-        counts = {s: phases.count(s) for s in ("done", "skipped", "failed")}
-        running = len(self.step) - sum(counts.values()) - phases.count("cancelled")
-        self.bar.total = max(total, 1)
-        if done > self.bar.n:
-            self.bar.update(done - self.bar.n)
-        postfix = f"complete {counts['done'] + counts['skipped']}/{len(self.step)}"
-        if counts["failed"]:
-            postfix += f", failed {counts['failed']}"
-        self.bar.set_postfix_str(f"{postfix}, running {max(running, 0)}", refresh=False)
-        self.bar.refresh()
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.refresh()
-            self.bar.close()
-
-
-def _first_number(msg: Mapping[str, Any], *names: str) -> float | None:
-    for name in names:
-        value = msg.get(name)
-        if isinstance(value, int | float) and not isinstance(value, bool):
-            return float(value)
-    return None
-
 
 def estimated_steps(config: Mapping[str, Any], rpm: float) -> float:
     """Steps of one run at ``rpm``: settling (at its minimum), transient and recorded turns."""
@@ -469,7 +220,7 @@ def _resolve(
 
 
 def _runner() -> tuple[RunFn, Callable[[Path, dict[str, Any]], None]]:
-    from drumrheo.runner import prepare_output, run_one
+    from drumrheo.sim.runner import prepare_output, run_one
 
     return run_one, prepare_output
 
@@ -501,7 +252,7 @@ def simulate(
     (default one per core, divided by ``threads``) runs on loopback. ``security`` (a
     `distributed.security.Security`) or the ``tls_*`` files secure the connection; otherwise
     Dask's configuration (``distributed.comm.tls.*``) applies. Complete runs are skipped unless
-    ``overwrite``. ``run_fn`` replaces `drumrheo.runner.run_one` (same signature; it must be
+    ``overwrite``. ``run_fn`` replaces `drumrheo.sim.runner.run_one` (same signature; it must be
     importable or picklable on the workers), e.g. to wrap it in a custom protocol.
 
     A run that fails is reported in the summary and does not stop the others. Ctrl-C asks the
@@ -522,13 +273,13 @@ def simulate(
     speeds = [float(r) for r in config["drum"]["rpm"]]
     tasks = [(r, k, run_seed(base_seed, r, k)) for r in speeds
              for k in range(int(config["protocol"]["runs"]))]
-    keys = [f"{r:g}/{k}" for r, k, _ in tasks]
+    keys = [f"{rpm_label(r)}/{k}" for r, k, _ in tasks]
     estimates = {key: estimated_steps(config, r) for key, (r, _, _) in zip(keys, tasks,
                                                                             strict=True)}
-    sec = _security(security, tls_ca_file, tls_cert, tls_key)
-    client, cluster, where = _connect(scheduler, workers, threads, sec)
+    sec = security_of(security, tls_ca_file, tls_cert, tls_key)
+    client, cluster, where = connect(scheduler, workers, threads, sec)
     address = str(client.scheduler.address)
-    bar = _Progress(keys, estimates, progress)
+    bar = ProgressBar(keys, estimates, progress)
     campaign = uuid.uuid4().hex
     topic = f"drumrheo-progress-{campaign}"
     stop_event = f"drumrheo-stop-{campaign}"
@@ -541,7 +292,8 @@ def simulate(
             futures[key] = client.submit(
                 run_task, run_fn, config, str(root), r, k, s, threads, contacts, overwrite,
                 topic if progress else None, stop_event,
-                key=f"drumrheo-run-{r:g}-{k}-{uuid.uuid4().hex[:8]}", pure=False, retries=0,
+                key=f"drumrheo-run-{rpm_label(r)}-{k}-{uuid.uuid4().hex[:8]}", pure=False,
+                retries=0,
                 # longest first (the slow speeds), so that no long run starts last and the
                 # campaign's makespan stays near total work / workers
                 priority=round(estimates[key]),
@@ -566,12 +318,12 @@ def simulate(
                 client.unsubscribe_topic(topic)
             except Exception:  # the client may already be gone
                 pass
-        _close(client, cluster)
+        close(client, cluster)
     ordered = [results[key] for key in keys]
     return SimulationSummary(root, ordered, time.perf_counter() - t0, where, address, config)
 
 
-def _stop_runs(client: Any, futures: dict[str, Any], stop_event: str, bar: _Progress) -> None:
+def _stop_runs(client: Any, futures: dict[str, Any], stop_event: str, bar: ProgressBar) -> None:
     """After Ctrl-C: raise the campaign's stop flag, so that running runs stop cleanly at their
     next look (keeping a checkpoint) and queued ones return as soon as they start; wait a little
     for that, then cancel whatever is left. A second Ctrl-C skips the wait."""
@@ -607,3 +359,4 @@ def _collect(fut: Any, task: tuple[float, int, int]) -> RunResult:
         error=body.get("error"), traceback=body.get("traceback"),
         wall_s=float(body.get("wall_s", 0.0)), worker=body.get("worker"),
     )
+

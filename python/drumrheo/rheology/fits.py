@@ -4,7 +4,7 @@
   friction |τ|/P of the valid cells by weighted least squares (weights: grain-centre samples),
   with μ_2 ≥ μ_s and I₀ > 0 (parametrised as μ_s, μ_2 − μ_s ≥ 0, ln I₀);
 - ν(I) = ν_max − a I over the dense range (ν ≥ ``nu_dense``);
-- the x = 0 profile fits of :mod:`drumrheo.profiles`.
+- the x = 0 profile fits of :mod:`drumrheo.rheology.profiles`.
 
 Confidence intervals: the runs are independent realisations, so the bootstrap resamples *runs*
 with replacement (multinomial multiplicities), recomputes the fields from the summed cell sums
@@ -21,9 +21,11 @@ from typing import Any
 import numpy as np
 from scipy import optimize
 
-from drumrheo.fields import GrainScaleFields, SpeedInfo
-from drumrheo.profiles import profile_fits
-from drumrheo.tensors import RunStack, fields_of_speed, stack_runs
+from drumrheo.data.paths import rpm_label
+from drumrheo.fields.grain_scale import GrainScaleFields
+from drumrheo.fields.sums import SpeedInfo
+from drumrheo.fields.tensors import RunStack, fields_of_speed, stack_runs
+from drumrheo.rheology.profiles import profile_fits
 
 
 def jop_mu(i: np.ndarray | float, mu_s: float, mu_2: float, i0: float) -> np.ndarray:
@@ -217,7 +219,7 @@ def rheology_fits(gsf: GrainScaleFields, *, n_boot: int = 200, seed: int = 0,
     out: dict[str, Any] = {}
     for rpm, info in gsf.sums.speeds.items():
         stack = stack_runs(gsf.sums.of_speed(rpm), info)
-        out[f"{rpm:g}"] = speed_fits(
+        out[rpm_label(rpm)] = speed_fits(
             stack, info, gsf.sums.cell, convention=gsf.convention, nu_min=gsf.nu_min,
             min_samples=gsf.min_samples, nu_dense=nu_dense, n_boot=n_boot, seed=seed,
         )

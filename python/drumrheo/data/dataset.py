@@ -14,7 +14,6 @@ schema can be analysed.
 from __future__ import annotations
 
 import json
-import re
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,103 +23,27 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from drumrheo.data.paths import (
+    RPM_DIR,
+    RUN_DIR,
+    RUN_JSON,
+    RUNS_DIR,
+    part_index,
+    rpm_label,
+    run_label,
+)
+from drumrheo.data.schemas import (
+    ALTERNATIVE_TYPES,
+    HIVE_SCHEMA,
+    METADATA_KEY,
+    REQUIRED_METADATA,
+    SCHEMA_VERSION,
+    SCHEMAS,
+    TABLES,
+)
 from drumrheo.errors import DatasetError
 
-SCHEMA_VERSION = 1
-METADATA_KEY = "drumrheo"
-TABLES = ("grains", "contacts", "stats")
-
-GRAINS_SCHEMA = pa.schema(
-    [
-        ("frame", pa.uint32()),
-        ("t", pa.float64()),
-        ("grain", pa.uint32()),
-        ("radius", pa.float32()),
-        ("x", pa.float64()),
-        ("y", pa.float64()),
-        ("vx", pa.float64()),
-        ("vy", pa.float64()),
-        ("omega", pa.float64()),
-        ("sxx", pa.float64()),
-        ("sxy", pa.float64()),
-        ("syx", pa.float64()),
-        ("syy", pa.float64()),
-        ("n_contacts", pa.uint16()),
-    ]
-)
-
-CONTACTS_SCHEMA = pa.schema(
-    [
-        ("frame", pa.uint32()),
-        ("i", pa.int32()),
-        ("j", pa.int32()),  # -1 = drum wall
-        ("cx", pa.float64()),
-        ("cy", pa.float64()),
-        ("nx", pa.float64()),
-        ("ny", pa.float64()),
-        ("gap", pa.float64()),
-        ("rn", pa.float64()),
-        ("rt", pa.float64()),
-        ("status", pa.uint8()),  # 0 open, 1 stick, 2 slip
-    ]
-)
-
-STATS_SCHEMA = pa.schema(
-    [
-        ("frame", pa.int32()),  # -1 outside the recorded rotation
-        ("step", pa.uint64()),
-        ("t", pa.float64()),
-        ("phase", pa.utf8()),  # "settling" | "transient" | "recording"
-        ("kinetic_energy", pa.float64()),  # J per m
-        ("active_contacts", pa.uint32()),
-        ("candidate_contacts", pa.uint32()),
-        ("sweeps_mean", pa.float64()),  # since the last row
-        ("sweeps_max", pa.uint32()),
-        ("unconverged_steps", pa.uint32()),  # since the last row
-        ("max_overlap_d", pa.float64()),
-        ("wall_torque", pa.float64()),  # N·m per m, drum on grains about the centre, CCW positive
-        ("wall_power", pa.float64()),  # W per m
-        ("surface_angle_deg", pa.float64()),
-    ]
-)
-
-SCHEMAS: dict[str, pa.Schema] = {
-    "grains": GRAINS_SCHEMA,
-    "contacts": CONTACTS_SCHEMA,
-    "stats": STATS_SCHEMA,
-}
-
-# Types accepted besides the canonical one (DESIGN.md allows i64 contact indices).
-_ALTERNATIVE_TYPES: dict[tuple[str, str], tuple[pa.DataType, ...]] = {
-    ("contacts", "i"): (pa.int64(),),
-    ("contacts", "j"): (pa.int64(),),
-}
-
-REQUIRED_METADATA = (
-    "schema_version",
-    "rpm",
-    "omega",
-    "run",
-    "drum_radius",
-    "density",
-    "mean_diameter",
-    "gravity",
-    "n_frames",
-)
-
-HIVE_SCHEMA = {"rpm": pl.Float64, "run": pl.Int64}
-
-_RPM_DIR = re.compile(r"^rpm=(.+)$")
-_RUN_DIR = re.compile(r"^run=(-?\d+)$")
-_RUN_JSON = re.compile(r"^run=(-?\d+)\.json$")
-_PART = re.compile(r"^part-(\d+)\.parquet$")
-
 RunKey = tuple[float, int]
-
-
-def rpm_label(rpm: float) -> str:
-    """The directory and JSON-key spelling of a speed: ``f"{rpm:g}"`` (``6``, ``2.5``)."""
-    return f"{rpm:g}"
 
 
 def _parse_rpm(text: str, where: Path) -> float:
@@ -166,7 +89,7 @@ def _read_footer(path: Path, table: str) -> dict[str, Any]:
         )
     for f in expected:
         got = schema.field(f.name).type
-        allowed = (f.type, *_ALTERNATIVE_TYPES.get((table, f.name), ()))
+        allowed = (f.type, *ALTERNATIVE_TYPES.get((table, f.name), ()))
         if not any(got.equals(t) for t in allowed):
             raise DatasetError(f"{path}: column '{f.name}' has type {got}, expected {f.type}")
     return meta
@@ -185,7 +108,7 @@ class _RunFiles:
 
     @property
     def label(self) -> str:
-        return f"rpm={rpm_label(self.rpm)}/run={self.run}"
+        return run_label(self.rpm, self.run)
 
 
 def _scan_layout(root: Path) -> dict[RunKey, _RunFiles]:
@@ -203,29 +126,27 @@ def _scan_layout(root: Path) -> dict[RunKey, _RunFiles]:
         if not base.is_dir():
             continue
         for rpm_dir in sorted(base.iterdir()):
-            m = _RPM_DIR.match(rpm_dir.name)
+            m = RPM_DIR.match(rpm_dir.name)
             if not (m and rpm_dir.is_dir()):
                 continue
             rpm = _parse_rpm(m.group(1), rpm_dir)
             for run_dir in sorted(rpm_dir.iterdir()):
-                r = _RUN_DIR.match(run_dir.name)
+                r = RUN_DIR.match(run_dir.name)
                 if not (r and run_dir.is_dir()):
                     continue
-                parts = sorted(
-                    (p for p in run_dir.iterdir() if _PART.match(p.name)),
-                    key=lambda p: int(_PART.match(p.name).group(1)),  # type: ignore[union-attr]
-                )
+                indexed = [(part_index(p.name), p) for p in run_dir.iterdir()]
+                parts = [p for k, p in sorted((k, p) for k, p in indexed if k is not None)]
                 if parts:
                     entry(rpm, int(r.group(1))).files[table] = parts
-    manifests = root / "runs"
+    manifests = root / RUNS_DIR
     if manifests.is_dir():
         for rpm_dir in sorted(manifests.iterdir()):
-            m = _RPM_DIR.match(rpm_dir.name)
+            m = RPM_DIR.match(rpm_dir.name)
             if not (m and rpm_dir.is_dir()):
                 continue
             rpm = _parse_rpm(m.group(1), rpm_dir)
             for path in sorted(rpm_dir.iterdir()):
-                r = _RUN_JSON.match(path.name)
+                r = RUN_JSON.match(path.name)
                 if not r:
                     continue
                 try:
@@ -282,7 +203,7 @@ class Dataset:
             return self._meta[(float(rpm), int(run))]
         except KeyError:
             raise DatasetError(
-                f"{self.root}: no complete run rpm={rpm_label(float(rpm))}/run={run}"
+                f"{self.root}: no complete run {run_label(float(rpm), int(run))}"
             ) from None
 
     def files(self, table: str, rpm: float | None = None) -> list[Path]:
@@ -376,82 +297,3 @@ def open_dataset(path: str | Path | Dataset) -> Dataset:
     if not meta:
         raise DatasetError(f"{root}: no complete runs (found {len(runs)} run(s), none complete)")
     return Dataset(root, runs, meta)
-
-
-# --- dataset_info / format_info -------------------------------------------------------------
-
-
-def dataset_info(path: str | Path) -> dict[str, Any]:
-    """Speeds, runs per speed, frames, rows and bytes on disk per table, completeness."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the info lists incomplete runs explicitly
-        ds = open_dataset(path)
-    speeds: dict[str, Any] = {}
-    for rpm in sorted({rf.rpm for rf in ds._runs.values()}):
-        runs = [rf for rf in ds._runs.values() if rf.rpm == rpm]
-        complete = sorted(rf.run for rf in runs if (rf.rpm, rf.run) in ds._meta)
-        incomplete = sorted(rf.run for rf in runs if (rf.rpm, rf.run) not in ds._meta)
-        tables: dict[str, dict[str, int]] = {}
-        for table in TABLES:
-            files = [p for rf in runs if (rf.rpm, rf.run) in ds._meta
-                     for p in rf.files.get(table, [])]
-            if not files:
-                continue
-            rows = sum(pq.ParquetFile(p).metadata.num_rows for p in files)
-            tables[table] = {"files": len(files), "rows": rows,
-                             "bytes": sum(p.stat().st_size for p in files)}
-        frames = sorted({int(ds._meta[(rpm, r)]["n_frames"]) for r in complete})
-        speeds[rpm_label(rpm)] = {
-            "rpm": rpm,
-            "runs_complete": complete,
-            "runs_incomplete": incomplete,
-            "frames_per_run": frames,
-            "tables": tables,
-        }
-    n_complete = sum(len(s["runs_complete"]) for s in speeds.values())
-    n_total = n_complete + sum(len(s["runs_incomplete"]) for s in speeds.values())
-    first = ds._meta[ds.complete_runs[0]]
-    return {
-        "path": str(ds.root),
-        "speeds": speeds,
-        "runs_complete": n_complete,
-        "runs_total": n_total,
-        "complete": n_complete == n_total,
-        "package_version": first.get("package_version"),
-        "drum_radius": first["drum_radius"],
-        "mean_diameter": first["mean_diameter"],
-        "density": first["density"],
-    }
-
-
-def _bytes(n: int) -> str:
-    value = float(n)
-    for unit in ("B", "kB", "MB", "GB"):
-        if value < 1000 or unit == "GB":
-            return f"{value:.0f} {unit}" if unit == "B" else f"{value:.1f} {unit}"
-        value /= 1000
-    raise AssertionError
-
-
-def format_info(info: dict[str, Any]) -> str:
-    """A human-readable summary of :func:`dataset_info`."""
-    lines = [
-        f"dataset {info['path']}",
-        f"  drum radius {info['drum_radius']} m, mean diameter {info['mean_diameter']} m, "
-        f"density {info['density']} kg/m^3, written by drumrheo {info['package_version']}",
-        f"  runs: {info['runs_complete']} complete of {info['runs_total']}"
-        + ("" if info["complete"] else " (INCOMPLETE: the others are skipped by analyze)"),
-    ]
-    for label, s in info["speeds"].items():
-        inc = s["runs_incomplete"]
-        lines.append(
-            f"  rpm {label}: {len(s['runs_complete'])} complete run(s)"
-            + (f", incomplete: {', '.join(map(str, inc))}" if inc else "")
-            + f"; frames per run {', '.join(map(str, s['frames_per_run'])) or '-'}"
-        )
-        for table, t in s["tables"].items():
-            lines.append(
-                f"    {table:8s} {t['rows']:>12,d} rows  {t['files']:>4d} file(s)  "
-                f"{_bytes(t['bytes']):>9s}"
-            )
-    return "\n".join(lines)

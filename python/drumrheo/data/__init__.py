@@ -1,0 +1,40 @@
+"""The dataset, the contract between the engine and the analysis (DESIGN.md "Dataset"):
+
+- `schemas`: the one table of columns and types, the metadata keys;
+- `paths`: the one spelling of the path layout (and of a speed, ``f"{rpm:g}"``);
+- `dataset`: `open_dataset`, a checked view of a dataset directory; `info`: `dataset_info`;
+- `manifest`: run manifests and atomic writes; `frame`: the analysis frame of fields.parquet;
+- `synthetic`: writers of datasets that follow the contract (tests, benchmarks).
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from drumrheo.data.dataset import Dataset, open_dataset
+    from drumrheo.data.info import dataset_info, format_info
+
+# Imported on first use (PEP 562), so that importing one module of the package never runs the
+# others: the package itself imports nothing (tests/test_imports.py).
+_EXPORTS = {
+    "Dataset": "drumrheo.data.dataset",
+    "open_dataset": "drumrheo.data.dataset",
+    "dataset_info": "drumrheo.data.info",
+    "format_info": "drumrheo.data.info",
+}
+
+__all__ = [
+    "Dataset",
+    "dataset_info",
+    "format_info",
+    "open_dataset",
+]
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(module), name)

@@ -1,0 +1,37 @@
+"""Grain-scale Eulerian fields (PHYSICS.md §4), in data-flow order:
+
+- `sums`: the additive per-(speed, run, cell) sums and what each speed's pass measured (the leaf);
+- `reference` / `native`: the two kernels that compute them from the Parquet rows (polars
+  expressions; the compiled kernel of rust/field_sums.rs);
+- `surface`: the free surface that defines the analysis frame;
+- `accumulate`: both passes over every speed of a dataset;
+- `tensors`: from the sums to the fields on the grid (numpy);
+- `grain_scale`: the entry point `grain_scale_fields`.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from drumrheo.fields.grain_scale import GrainScaleFields, grain_scale_fields
+
+# Imported on first use (PEP 562), so that importing one module of the package never runs the
+# others: the package itself imports nothing (tests/test_imports.py).
+_EXPORTS = {
+    "GrainScaleFields": "drumrheo.fields.grain_scale",
+    "grain_scale_fields": "drumrheo.fields.grain_scale",
+}
+
+__all__ = [
+    "GrainScaleFields",
+    "grain_scale_fields",
+]
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(module), name)

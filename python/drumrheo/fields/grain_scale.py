@@ -1,0 +1,90 @@
+"""`grain_scale_fields`: the entry point of the analysis' fields (PHYSICS.md §4).
+
+Sums (`drumrheo.fields.accumulate`), then the fields on the grid (`drumrheo.fields.tensors`).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import polars as pl
+import pyarrow.parquet as pq
+
+from drumrheo.data.dataset import Dataset
+from drumrheo.data.paths import rpm_label
+from drumrheo.data.schemas import METADATA_KEY
+from drumrheo.fields.accumulate import accumulate
+from drumrheo.fields.sums import CellSums
+from drumrheo.fields.tensors import CONVENTION_FACTOR, fields_table
+
+
+@dataclass
+class GrainScaleFields:
+    """The fields of every speed (``fields``: one row per speed × cell, DESIGN.md columns) and the
+    per-run sums they were derived from (``sums``)."""
+
+    fields: pl.DataFrame
+    sums: CellSums
+    convention: str
+    nu_min: float
+    min_samples: int
+
+    def metadata(self) -> dict[str, Any]:
+        return {
+            "schema": "drumrheo.fields/1",
+            "surface_angle_deg": {
+                rpm_label(r): s.surface_angle_deg for r, s in self.sums.speeds.items()
+            },
+            "cell_d": self.sums.cell,
+            "nu_binning": self.sums.extras.get("nu_binning", "exact"),
+            "strain_rate_convention": self.convention,
+            "nu_min": self.nu_min,
+            "min_samples": self.min_samples,
+            "source": self.sums.source,
+            "rows": self.sums.rows,
+            "speeds": {rpm_label(r): s.to_json() for r, s in self.sums.speeds.items()},
+        }
+
+    def write(self, path: str | Path) -> Path:
+        table = self.fields.to_arrow()
+        meta = dict(table.schema.metadata or {})
+        meta[METADATA_KEY.encode()] = json.dumps(self.metadata()).encode()
+        path = Path(path)
+        pq.write_table(table.replace_schema_metadata(meta), path)
+        return path
+
+
+def grain_scale_fields(
+    dataset: str | Path | Dataset,
+    cell: float = 1.0,
+    *,
+    strain_rate_convention: str = "study",
+    nu_min: float = 0.1,
+    min_samples: int = 1,
+    surface_angle_deg: float | dict[float, float] | None = None,
+    nu_binning: str = "exact",
+    progress: Callable[[str], None] | None = None,
+    kernel: str = "native",
+    threads: int = 0,
+) -> GrainScaleFields:
+    """Grain-scale Eulerian fields of every speed of a dataset (PHYSICS.md §4).
+
+    ``cell`` is the cell side in mean diameters; ``strain_rate_convention`` is ``"study"``
+    (γ̇ = ½(∇u + ∇uᵀ), |γ̇ᵈ| = |du_x/dz|/2 in simple shear) or ``"jop"`` (no ½); cells with
+    ν < ``nu_min`` or fewer than ``min_samples`` grain centres are masked for gradients.
+    ``kernel`` does the row-level work: ``"native"`` (compiled, rust/field_sums.rs; ``threads``
+    threads, 0 = all cores) or ``"polars"`` (the reference expressions); see :func:`accumulate`.
+    """
+    if strain_rate_convention not in CONVENTION_FACTOR:
+        raise ValueError(
+            f"strain_rate_convention: expected 'study' or 'jop', got {strain_rate_convention!r}"
+        )
+    sums = accumulate(dataset, cell, surface_angle_deg=surface_angle_deg, nu_binning=nu_binning,
+                      progress=progress, kernel=kernel, threads=threads)
+    table = fields_table(sums, convention=strain_rate_convention, nu_min=nu_min,
+                         min_samples=min_samples)
+    return GrainScaleFields(table, sums, strain_rate_convention, nu_min, min_samples)

@@ -1,0 +1,32 @@
+"""What the analysis hands to people: the results directory (`results`), figures 1–6
+(`figures`), report.html (`html`), and `render_figures`, which writes the last two (`render`)."""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from drumrheo.report.render import render_figures
+    from drumrheo.report.results import Results, load_results
+
+# Imported on first use (PEP 562), so that importing one module of the package never runs the
+# others: the package itself imports nothing (tests/test_imports.py).
+_EXPORTS = {
+    "Results": "drumrheo.report.results",
+    "load_results": "drumrheo.report.results",
+    "render_figures": "drumrheo.report.render",
+}
+
+__all__ = [
+    "Results",
+    "load_results",
+    "render_figures",
+]
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(module), name)

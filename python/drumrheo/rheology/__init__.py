@@ -1,0 +1,29 @@
+"""Tests of the rheology on the fields: the x = 0 profiles (`profiles`) and the μ(I), ν(I) fits
+with bootstrap confidence intervals over runs (`fits`)."""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from drumrheo.rheology.fits import jop_mu, rheology_fits
+
+# Imported on first use (PEP 562), so that importing one module of the package never runs the
+# others: the package itself imports nothing (tests/test_imports.py).
+_EXPORTS = {
+    "jop_mu": "drumrheo.rheology.fits",
+    "rheology_fits": "drumrheo.rheology.fits",
+}
+
+__all__ = [
+    "jop_mu",
+    "rheology_fits",
+]
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(module), name)
