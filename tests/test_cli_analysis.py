@@ -60,3 +60,13 @@ def test_incomplete_runs_are_named(dataset: Path, tmp_path: Path,
         assert main(["analyze", str(ds), "--out", str(tmp_path / "r")]) == 0
     fits = json.loads((tmp_path / "r" / "fits.json").read_text())
     assert fits["6"]["runs"] == 1
+
+
+@pytest.mark.parametrize("cell", ["0", "-1", "nan", "0.3"])
+def test_bad_cell_is_one_line_exit_2(dataset: Path, tmp_path: Path, cell: str,
+                                     capsys: pytest.CaptureFixture[str]) -> None:
+    """A bad --cell (0.3 d is below the largest grain radius) is a ConfigError naming the field:
+    exit 2, one line, before anything is written."""
+    assert main(["analyze", str(dataset), "--out", str(tmp_path / "r"), "--cell", cell]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("drumrheo: error: cell = ") and "allowed" in err and "\n" not in err

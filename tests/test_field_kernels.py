@@ -23,7 +23,7 @@ import pytest
 from drumrheo import _core
 from drumrheo.data import synthetic as sy
 from drumrheo.data.dataset import open_dataset
-from drumrheo.errors import DatasetError
+from drumrheo.errors import ConfigError, DatasetError
 from drumrheo.fields import grain_scale_fields, native, reference
 from drumrheo.fields.accumulate import accumulate
 from drumrheo.fields.reference import field_sums_query
@@ -167,9 +167,9 @@ def test_native_is_bit_identical_whatever_the_threads(tmp_path: Path) -> None:
 
 
 def test_kernel_and_threads_are_checked(jittered: Path) -> None:
-    with pytest.raises(ValueError, match="kernel"):
+    with pytest.raises(ConfigError, match="kernel"):
         grain_scale_fields(jittered, kernel="numba")
-    with pytest.raises(ValueError, match="threads"):
+    with pytest.raises(ConfigError, match="threads"):
         accumulate(jittered, threads=-1)
 
 

@@ -19,6 +19,7 @@ from scipy import integrate
 
 from drumrheo.data import synthetic as sy
 from drumrheo.data.frame import analysis_basis
+from drumrheo.errors import ConfigError
 from drumrheo.fields import grain_scale_fields
 from drumrheo.fields.reference import add_overlap_primitives
 from drumrheo.fields.tensors import FIELD_COLUMNS
@@ -129,7 +130,7 @@ def test_nu_conserves_grain_area(tmp_path: Path) -> None:
 
 def test_cell_must_exceed_largest_radius(tmp_path: Path) -> None:
     sy.write_lattice_dataset(tmp_path / "ds", lambda *a: {}, runs=1, n_frames=1)
-    with pytest.raises(ValueError, match="largest grain radius"):
+    with pytest.raises(ConfigError, match="largest grain radius"):
         grain_scale_fields(tmp_path / "ds", cell=0.4)
 
 

@@ -19,6 +19,7 @@ import re
 from pathlib import Path
 
 from drumrheo.data.schemas import TABLES
+from drumrheo.errors import DatasetError
 
 CONFIG_NAME = "config.toml"
 #: The lock file of `drumrheo.sim.runner.prepare_output` (several workers may call it at once).
@@ -70,7 +71,7 @@ def run_of_part(path: str | Path) -> int:
     """The run of a part file ``…/run=<run>/part-<k>.parquet``."""
     m = RUN_DIR.match(Path(path).parent.name)
     if m is None:
-        raise ValueError(f"{path}: not under a run=<run> directory")
+        raise DatasetError(f"{path}: not under a run=<run> directory")
     return int(m.group(1))
 
 

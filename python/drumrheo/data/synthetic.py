@@ -22,6 +22,7 @@ import pyarrow.parquet as pq
 from drumrheo.data.frame import analysis_basis
 from drumrheo.data.paths import config_path, manifest_path, part_name, rpm_label, run_dir
 from drumrheo.data.schemas import GRAINS_SCHEMA, METADATA_KEY, SCHEMA_VERSION, STATS_SCHEMA
+from drumrheo.errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -89,7 +90,7 @@ def half_drum_lattice(
         xs = (i + 0.5 * (j % 2)) * spacing_d
         zs = j * spacing_d * math.sqrt(3.0) / 2.0
     else:
-        raise ValueError(f"kind: expected 'square' or 'hex', got {kind!r}")
+        raise ConfigError(f"kind = {kind!r}: allowed 'square' or 'hex'")
     xs, zs = xs.ravel().astype(float), zs.ravel().astype(float)
     keep = (np.hypot(xs, zs) <= radius_d - grain_radius_d) & (zs <= surface_z_d + 1e-12)
     return xs[keep], zs[keep]

@@ -23,6 +23,7 @@ import polars as pl
 
 from drumrheo.data.dataset import Dataset, open_dataset
 from drumrheo.data.paths import rpm_label
+from drumrheo.errors import ConfigError
 from drumrheo.fields import native, reference
 from drumrheo.fields.reference import KEY_BITS, KEY_HALF
 from drumrheo.fields.sums import OVERLAP_COLUMNS, RAW_COLUMNS, SUM_COLUMNS, CellSums, SpeedInfo
@@ -100,12 +101,12 @@ def accumulate(
     """
     check_kernel(kernel)
     if not (isinstance(threads, int) and 0 <= threads <= 256):
-        raise ValueError(f"threads: expected 0 (all cores) to 256, got {threads!r}")
+        raise ConfigError(f"threads = {threads!r}: allowed an integer from 0 (all cores) to 256")
     if nu_binning not in ("exact", "centre"):
-        raise ValueError(f"nu_binning: expected 'exact' or 'centre', got {nu_binning!r}")
+        raise ConfigError(f"nu_binning = {nu_binning!r}: allowed 'exact' or 'centre'")
     exact = nu_binning == "exact"
     if not (cell > 0 and math.isfinite(cell)):
-        raise ValueError(f"cell: expected a positive cell side in mean diameters, got {cell!r}")
+        raise ConfigError(f"cell = {cell!r}: allowed a finite cell side > 0 (mean diameters)")
     ds = open_dataset(dataset)
     tables = []
     speeds: dict[float, SpeedInfo] = {}
@@ -120,9 +121,9 @@ def accumulate(
                 else surface_angle_deg
             )
         if exact and not info.max_radius_d < cell:
-            raise ValueError(
-                f"cell: {cell} d is not larger than the largest grain radius "
-                f"({info.max_radius_d:.3f} d); exact overlaps need cell > r_max"
+            raise ConfigError(
+                f"cell = {cell}: allowed > the largest grain radius ({info.max_radius_d:.3f} d) "
+                "for exact overlaps (or nu_binning = 'centre')"
             )
         if progress is not None:
             progress(f"rpm={rpm_label(rpm)}: fields")

@@ -17,6 +17,7 @@ import pyarrow.parquet as pq
 from drumrheo.data.dataset import Dataset
 from drumrheo.data.paths import rpm_label
 from drumrheo.data.schemas import METADATA_KEY
+from drumrheo.errors import ConfigError
 from drumrheo.fields.accumulate import accumulate
 from drumrheo.fields.sums import CellSums
 from drumrheo.fields.tensors import CONVENTION_FACTOR, fields_table
@@ -80,8 +81,8 @@ def grain_scale_fields(
     threads, 0 = all cores) or ``"polars"`` (the reference expressions); see :func:`accumulate`.
     """
     if strain_rate_convention not in CONVENTION_FACTOR:
-        raise ValueError(
-            f"strain_rate_convention: expected 'study' or 'jop', got {strain_rate_convention!r}"
+        raise ConfigError(
+            f"strain_rate_convention = {strain_rate_convention!r}: allowed 'study' or 'jop'"
         )
     sums = accumulate(dataset, cell, surface_angle_deg=surface_angle_deg, nu_binning=nu_binning,
                       progress=progress, kernel=kernel, threads=threads)

@@ -17,7 +17,7 @@ import polars as pl
 from drumrheo.data.dataset import Dataset
 from drumrheo.data.frame import analysis_basis, wrap_line_angle
 from drumrheo.data.paths import rpm_label
-from drumrheo.errors import DatasetError
+from drumrheo.errors import ConfigError, DatasetError
 from drumrheo.fields import native, reference
 from drumrheo.fields.sums import KERNELS, SpeedInfo
 
@@ -104,7 +104,7 @@ def _half_nu_surface(
 
 def check_kernel(kernel: str) -> None:
     if kernel not in KERNELS:
-        raise ValueError(f"kernel: expected one of {', '.join(KERNELS)}, got {kernel!r}")
+        raise ConfigError(f"kernel = {kernel!r}: allowed one of {', '.join(map(repr, KERNELS))}")
 
 
 def measure_surface(ds: Dataset, info: SpeedInfo, *, kernel: str = "native", threads: int = 0

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import polars as pl
 
+from drumrheo.errors import ConfigError
 from drumrheo.fields.sums import SUM_COLUMNS, CellSums, SpeedInfo, spread_overlaps
 
 FIELD_COLUMNS = (
@@ -128,7 +129,7 @@ def derive(
 ) -> dict[str, np.ndarray]:
     """Every field of PHYSICS.md §4 on the grid, from summed cell sums over ``n_frames`` frames."""
     if convention not in CONVENTION_FACTOR:
-        raise ValueError(f"strain_rate_convention: expected 'study' or 'jop', got {convention!r}")
+        raise ConfigError(f"strain_rate_convention = {convention!r}: allowed 'study' or 'jop'")
     d = info.mean_diameter
     area_m2 = (cell * d) ** 2
     norm = n_frames * area_m2
