@@ -22,7 +22,7 @@ from drumrheo.report.results import (
     SUMMARY_FILE,
     write_json,
 )
-from drumrheo.rheology.fits import rheology_fits
+from drumrheo.rheology.fits import N_BOOT, rheology_fits
 from drumrheo.rheology.profiles import x0_slice
 
 
@@ -41,7 +41,7 @@ def analyze(
     cell: float = 1.0,
     strain_rate_convention: str = "study",
     progress: bool | Callable[[str], None] = False,
-    n_boot: int = 100,
+    n_boot: int = N_BOOT,
     figures: bool = True,
 ) -> Path:
     """Run the whole analysis; return the results directory (default DATASET/results)."""

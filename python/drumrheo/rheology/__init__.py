@@ -7,16 +7,18 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from drumrheo.rheology.fits import jop_mu, rheology_fits
+    from drumrheo.rheology.fits import N_BOOT, jop_mu, rheology_fits
 
 # Imported on first use (PEP 562), so that importing one module of the package never runs the
 # others: the package itself imports nothing (tests/test_imports.py).
 _EXPORTS = {
+    "N_BOOT": "drumrheo.rheology.fits",
     "jop_mu": "drumrheo.rheology.fits",
     "rheology_fits": "drumrheo.rheology.fits",
 }
 
 __all__ = [
+    "N_BOOT",
     "jop_mu",
     "rheology_fits",
 ]

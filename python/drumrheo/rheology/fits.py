@@ -27,6 +27,10 @@ from drumrheo.fields.sums import SpeedInfo
 from drumrheo.fields.tensors import RunStack, fields_of_speed, stack_runs
 from drumrheo.rheology.profiles import profile_fits
 
+#: Bootstrap resamples of the confidence intervals: the default of `drumrheo analyze` (and of
+#: every function here), which the README's figures and timings were made with.
+N_BOOT = 100
+
 
 def jop_mu(i: np.ndarray | float, mu_s: float, mu_2: float, i0: float) -> np.ndarray:
     """μ(I) = μ_s + (μ_2 − μ_s)/(I₀/I + 1)."""
@@ -135,7 +139,7 @@ def speed_fits(
     nu_min: float = 0.1,
     min_samples: float = 1,
     nu_dense: float = 0.5,
-    n_boot: int = 200,
+    n_boot: int = N_BOOT,
     seed: int = 0,
 ) -> dict[str, Any]:
     """The fits.json entry of one speed."""
@@ -213,7 +217,7 @@ def speed_fits(
     }
 
 
-def rheology_fits(gsf: GrainScaleFields, *, n_boot: int = 200, seed: int = 0,
+def rheology_fits(gsf: GrainScaleFields, *, n_boot: int = N_BOOT, seed: int = 0,
                   nu_dense: float = 0.5) -> dict[str, Any]:
     """fits.json: one entry per speed (keys ``"6"``, ``"2.5"``, …)."""
     out: dict[str, Any] = {}
