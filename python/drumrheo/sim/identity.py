@@ -7,8 +7,9 @@ The one definition on the Python side (`drumrheo.sim.runner.prepare_output` appl
 * ``drum.rpm`` and ``protocol.runs`` (`GROWABLE`): a campaign may grow (more speeds, more runs);
   the stored config becomes the union (`grow`: speeds in first-seen order, the larger run count),
   so existing runs stay valid and are skipped;
-* ``solver.threads`` and ``preset`` (`IGNORED`): results do not depend on the thread count, and a
-  preset's name is informational.
+* ``solver.threads``, ``protocol.checkpoint_s`` and ``preset`` (`IGNORED`): results do not depend
+  on the thread count nor on how often a checkpoint is written (rust/protocol.rs tests that the
+  records are bit-identical), and a preset's name is informational.
 
 Everything else (grains, contact law, step, tolerance, the rest of the protocol, base seed…)
 changes the records, so mixing it into one directory would mix two experiments.
@@ -28,7 +29,11 @@ from typing import Any
 #: Fields that may differ between calls on one directory: the stored config grows to the union.
 GROWABLE: tuple[tuple[str, ...], ...] = (("drum", "rpm"), ("protocol", "runs"))
 #: Fields that do not change the records.
-IGNORED: tuple[tuple[str, ...], ...] = (("solver", "threads"), ("preset",))
+IGNORED: tuple[tuple[str, ...], ...] = (
+    ("solver", "threads"),
+    ("protocol", "checkpoint_s"),
+    ("preset",),
+)
 
 
 def campaign_identity(config: Mapping[str, Any]) -> dict[str, Any]:
