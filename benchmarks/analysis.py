@@ -41,8 +41,6 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "python"))
-
 # the recorder's defaults (rust/config.rs, rust/recorder.rs)
 FRAMES_PER_ROW_GROUP = 10
 FRAMES_PER_PART = 100

@@ -6,7 +6,8 @@ without recording, and the bytes per grain-frame on disk.
 Two cases:
 
 * ``quick``: the quick preset as shipped (390 disks, 12 rpm, 100 frames over one turn, 50 steps
-  apart), one whole run of the protocol through `drumrheo.runner.run_one`. The quick preset's step
+  apart), one whole run of the protocol through `drumrheo.sim.runner.run_one`. The quick
+  preset's step
   (1 ms) does not divide one turn into 400 frames, so this case records its own 100.
 * ``paper``: the paper drum (7183 disks, 6 rpm, dt = 0.5 ms, 400 frames per turn = a frame every
   50 steps) — but a whole turn is 20 000 steps, hours on this machine, so the run is SHORTENED:
@@ -37,12 +38,9 @@ import argparse
 import json
 import platform
 import shutil
-import sys
 import time
 from pathlib import Path
 from typing import Any
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "python"))
 
 from drumrheo.config import load_config, run_seed
 from drumrheo.sim.engine import Simulation
