@@ -25,6 +25,7 @@ import pytest
 from drumrheo.cli import main
 from drumrheo.config import config_to_toml, load_config, run_seed
 from drumrheo.data.dataset import open_dataset
+from drumrheo.data.paths import checkpoint_path, manifest_path, rpm_label, run_dir, run_label
 from drumrheo.sim.ensemble import simulate
 
 pytestmark = pytest.mark.timeout(300)
@@ -46,8 +47,8 @@ def tiny_config() -> dict[str, Any]:
 
 
 def _frames(root: Path, table: str, rpm: float, run: int) -> pl.DataFrame:
-    files = sorted((root / table / f"rpm={rpm:g}" / f"run={run}").glob("part-*.parquet"))
-    assert files, f"no {table} files for rpm={rpm:g}/run={run} in {root}"
+    files = sorted(run_dir(root, table, rpm, run).glob("part-*.parquet"))
+    assert files, f"no {table} files for {run_label(rpm, run)} in {root}"
     return pl.concat([pl.read_parquet(f, hive_partitioning=False) for f in files])
 
 
@@ -56,7 +57,7 @@ def assert_same_data(a: Path, b: Path) -> None:
         for run in (0, 1):
             for table in ("grains", "stats"):
                 left, right = _frames(a, table, rpm, run), _frames(b, table, rpm, run)
-                assert left.equals(right), f"{table} rpm={rpm:g}/run={run} differ"
+                assert left.equals(right), f"{table} {run_label(rpm, run)} differ"
 
 
 # --- a real cluster: `dask scheduler` + two `dask worker` processes on 127.0.0.1 --------------
@@ -163,10 +164,10 @@ def test_resume_recomputes_only_the_deleted_run(local_run: Any, tmp_path: Path,
     out = tmp_path / "ds"
     shutil.copytree(local_run.out, out)
     gone = (120.0, 1)
-    (out / "runs" / "rpm=120" / "run=1.json").unlink()
+    manifest_path(out, 120, 1).unlink()
     for table in ("grains", "stats", "contacts"):
-        shutil.rmtree(out / table / "rpm=120" / "run=1", ignore_errors=True)
-    kept = out / "grains" / "rpm=60" / "run=0"
+        shutil.rmtree(run_dir(out, table, 120, 1), ignore_errors=True)
+    kept = run_dir(out, "grains", 60, 0)
     before = {p.name: p.stat().st_mtime_ns for p in kept.iterdir()}
     # through the scheduler file this time
     summary = simulate(tiny_config(), out, scheduler=dask_cluster["file"], progress=False)
@@ -312,7 +313,7 @@ def test_reproduce_stops_before_the_analysis_when_a_run_failed(
     from drumrheo.sim.campaign import reproduce
 
     def broken(config: dict[str, Any], out: Path, rpm: float, run: int, **kw: Any) -> Any:
-        raise ValueError(f"no engine today for {rpm:g} rpm")
+        raise ValueError(f"no engine today for {rpm_label(rpm)} rpm")
 
     with pytest.raises(SimulationError, match=r"^4 of 4 run\(s\) failed \(rpm=60/run=0: "
                                                r"ValueError: no engine today for 60 rpm\)"):
@@ -366,8 +367,8 @@ def test_ctrl_c_stops_the_runs_cleanly_and_a_rerun_resumes(tmp_path: Path) -> No
     assert proc.returncode == 130, bytes(err).decode(errors="replace")[-500:]
     assert b"interrupted; completed runs are kept" in err
     assert not list(out.rglob("*.tmp"))
-    assert not (out / "runs" / "rpm=1" / "run=0.json").exists()
-    assert (out / "checkpoints" / "rpm=1" / "run=0.ckpt").exists()
+    assert not manifest_path(out, 1, 0).exists()
+    assert checkpoint_path(out, 1, 0).exists()
     summary = simulate(config, out, workers=1, progress=False)
     assert summary.ok, summary.describe()
     manifest = summary.results[0].manifest

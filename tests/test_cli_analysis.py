@@ -9,6 +9,7 @@ import pytest
 
 from drumrheo.cli import main
 from drumrheo.data import synthetic as sy
+from drumrheo.data.paths import manifest_path
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +53,7 @@ def test_incomplete_runs_are_named(dataset: Path, tmp_path: Path,
 
     ds = tmp_path / "ds"
     shutil.copytree(dataset, ds)
-    manifest = ds / "runs" / "rpm=6" / "run=1.json"
+    manifest = manifest_path(ds, 6, 1)
     body = json.loads(manifest.read_text())
     body["complete"] = False
     manifest.write_text(json.dumps(body))
@@ -66,7 +67,7 @@ def test_incomplete_runs_are_named(dataset: Path, tmp_path: Path,
 def test_bad_cell_is_one_line_exit_2(dataset: Path, tmp_path: Path, cell: str,
                                      capsys: pytest.CaptureFixture[str]) -> None:
     """A bad --cell (0.3 d is below the largest grain radius) is a ConfigError naming the field:
-    exit 2, one line, before anything is written."""
+    exit 2, one line."""
     assert main(["analyze", str(dataset), "--out", str(tmp_path / "r"), "--cell", cell]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("drumrheo: error: cell = ") and "allowed" in err and "\n" not in err

@@ -14,6 +14,7 @@ import pytest
 from drumrheo.data import synthetic as sy
 from drumrheo.data.dataset import open_dataset
 from drumrheo.data.info import dataset_info, format_info
+from drumrheo.data.paths import manifest_path, part_name, run_dir
 from drumrheo.data.schemas import CONTACTS_SCHEMA, GRAINS_SCHEMA, STATS_SCHEMA
 from drumrheo.errors import DatasetError
 
@@ -62,18 +63,18 @@ def test_open_lazyframes_with_hive_columns(small: Path) -> None:
 
 
 def test_tmp_files_are_ignored(small: Path) -> None:
-    junk = small / "grains" / "rpm=6" / "run=0" / "part-9.parquet.tmp"
+    junk = run_dir(small, "grains", 6, 0) / "part-9.parquet.tmp"
     junk.write_bytes(b"half written")
     ds = open_dataset(small)
     assert all(not p.name.endswith(".tmp") for p in ds.files("grains"))
 
 
 def test_incomplete_runs_skipped_with_warning(small: Path) -> None:
-    manifest = small / "runs" / "rpm=6" / "run=1.json"
+    manifest = manifest_path(small, 6, 1)
     body = json.loads(manifest.read_text())
     body["complete"] = False
     manifest.write_text(json.dumps(body))
-    (small / "runs" / "rpm=2.5" / "run=0.json").unlink()
+    manifest_path(small, 2.5, 0).unlink()
     with pytest.warns(UserWarning, match=r"rpm=2\.5/run=0, rpm=6/run=1"):
         ds = open_dataset(small)
     assert ds.complete_runs == [(2.5, 1), (6.0, 0)]
@@ -93,7 +94,7 @@ def test_info_counts_rows_and_bytes(small: Path) -> None:
     assert s["tables"]["grains"]["rows"] == 2 * 3 * n_grains
     assert s["tables"]["grains"]["files"] == 4  # 2 runs × 2 parts
     assert s["tables"]["grains"]["bytes"] == sum(
-        p.stat().st_size for p in (small / "grains" / "rpm=6").rglob("*.parquet"))
+        p.stat().st_size for p in run_dir(small, "grains", 6, 0).parent.rglob("*.parquet"))
     assert s["frames_per_run"] == [3]
     assert info["complete"]
     assert "grains" in format_info(info)
@@ -128,7 +129,7 @@ def test_no_complete_runs(small: Path) -> None:
 
 
 def _replace_part(small: Path, table: pa.Table | bytes) -> None:
-    path = small / "grains" / "rpm=6" / "run=0" / "part-0.parquet"
+    path = run_dir(small, "grains", 6, 0) / part_name(0)
     if isinstance(table, bytes):
         path.write_bytes(table)
     else:
@@ -175,3 +176,15 @@ def test_wrong_schema_version(small: Path) -> None:
     with pytest.raises(DatasetError) as err:
         open_dataset(small)
     assert "schema_version 2 is not supported" in _one_line(err)
+
+
+def test_path_layout_is_the_one_of_design_md(tmp_path: Path) -> None:
+    """drumrheo.data.paths spells DESIGN.md's layout (the literals are DESIGN.md's)."""
+    from drumrheo.data.paths import checkpoint_path, config_path, run_of_part
+
+    assert config_path(tmp_path) == tmp_path / "config.toml"
+    assert run_dir(tmp_path, "grains", 2.5, 3) / part_name(0) == (
+        tmp_path / "grains/rpm=2.5/run=3/part-0.parquet")
+    assert manifest_path(tmp_path, 6.0, 1) == tmp_path / "runs/rpm=6/run=1.json"
+    assert checkpoint_path(tmp_path, 12.0, 0) == tmp_path / "checkpoints/rpm=12/run=0.ckpt"
+    assert run_of_part(tmp_path / "stats/rpm=6/run=14/part-2.parquet") == 14

@@ -19,6 +19,7 @@ from scipy import integrate
 
 from drumrheo.data import synthetic as sy
 from drumrheo.data.frame import analysis_basis
+from drumrheo.data.paths import rpm_label
 from drumrheo.errors import ConfigError
 from drumrheo.fields import grain_scale_fields
 from drumrheo.fields.reference import add_overlap_primitives
@@ -288,7 +289,7 @@ def test_tilted_surface_angle_is_measured(tmp_path: Path, rpm: float, alpha: flo
     res = grain_scale_fields(tmp_path / "ds")
     info = res.sums.speeds[rpm]
     assert info.surface_angle_deg == pytest.approx(alpha, abs=0.5)
-    assert res.metadata()["surface_angle_deg"][f"{rpm:g}"] == info.surface_angle_deg
+    assert res.metadata()["surface_angle_deg"][rpm_label(rpm)] == info.surface_angle_deg
 
 
 def test_memory_is_per_cell_not_per_row(tmp_path: Path) -> None:

@@ -23,7 +23,7 @@ import pytest
 
 import drumrheo
 from drumrheo.config import load_config, run_seed, steps_per_frame
-from drumrheo.data.paths import checkpoint_path, manifest_path, rpm_label
+from drumrheo.data.paths import checkpoint_path, manifest_path, part_name, rpm_label, run_dir
 from drumrheo.data.schemas import SCHEMAS
 from drumrheo.errors import ConfigError, DatasetError
 from drumrheo.sim.runner import prepare_output, run_one
@@ -51,7 +51,7 @@ def small_config(**protocol: Any) -> dict[str, Any]:
 
 
 def table(out: Path, name: str) -> pl.DataFrame:
-    files = sorted((out / name / f"rpm={rpm_label(RPM)}" / "run=0").glob("part-*.parquet"),
+    files = sorted(run_dir(out, name, RPM, 0).glob("part-*.parquet"),
                    key=lambda p: int(p.stem.split("-")[1]))
     return pl.concat([pl.read_parquet(p) for p in files])
 
@@ -361,10 +361,10 @@ def assert_exit_2(proc: subprocess.CompletedProcess[str], *words: str) -> None:
 
 
 def _fake_run(root: Path, write: Any) -> Path:
-    path = root / "grains" / "rpm=6" / "run=0" / "part-0.parquet"
+    path = run_dir(root, "grains", 6, 0) / part_name(0)
     path.parent.mkdir(parents=True)
     write(path)
-    m = root / "runs" / "rpm=6" / "run=0.json"
+    m = manifest_path(root, 6, 0)
     m.parent.mkdir(parents=True)
     m.write_text(json.dumps({"rpm": 6.0, "run": 0, "seed": 1, "complete": True}))
     return path

@@ -24,7 +24,7 @@ import pytest
 
 from drumrheo.config import load_config, run_seed
 from drumrheo.data.info import dataset_info
-from drumrheo.data.paths import checkpoint_path, manifest_path
+from drumrheo.data.paths import checkpoint_path, manifest_path, part_name, run_dir
 from drumrheo.errors import DatasetError
 from drumrheo.sim.runner import run_one
 
@@ -65,7 +65,7 @@ def crash_config() -> dict[str, Any]:
 def tables(out: Path) -> dict[str, pl.DataFrame]:
     out_tables = {}
     for name in ("grains", "stats"):
-        files = sorted((out / name / "rpm=24" / "run=0").glob("part-*.parquet"),
+        files = sorted(run_dir(out, name, 24, 0).glob("part-*.parquet"),
                        key=lambda p: int(p.stem.split("-")[1]))
         out_tables[name] = pl.concat([pl.read_parquet(p) for p in files])
     return out_tables
@@ -124,7 +124,7 @@ def test_sigkill_then_rerun_resumes_to_identical_records(
     if phase == "recording":
         # Killed after part 0 closed (20 frames): a resume starts at frame >= 20, not 0.
         assert report["frames"] >= 25
-        assert (tmp_path / "grains" / "rpm=24" / "run=0" / "part-0.parquet").exists()
+        assert (run_dir(tmp_path, "grains", 24, 0) / part_name(0)).exists()
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         manifest = run_one(crash_config(), tmp_path, RPM, 0, seed=SEED)
