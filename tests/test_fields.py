@@ -17,9 +17,13 @@ import polars as pl
 import pytest
 from scipy import integrate
 
-from drumrheo import synthetic as sy
-from drumrheo.fields import add_overlap_primitives, analysis_basis, grain_scale_fields
-from drumrheo.tensors import FIELD_COLUMNS
+from drumrheo.data import synthetic as sy
+from drumrheo.data.frame import analysis_basis
+from drumrheo.data.paths import rpm_label
+from drumrheo.errors import ConfigError
+from drumrheo.fields import grain_scale_fields
+from drumrheo.fields.reference import add_overlap_primitives
+from drumrheo.fields.tensors import FIELD_COLUMNS
 
 DRUM = sy.SyntheticDrum()
 D = DRUM.mean_diameter
@@ -127,7 +131,7 @@ def test_nu_conserves_grain_area(tmp_path: Path) -> None:
 
 def test_cell_must_exceed_largest_radius(tmp_path: Path) -> None:
     sy.write_lattice_dataset(tmp_path / "ds", lambda *a: {}, runs=1, n_frames=1)
-    with pytest.raises(ValueError, match="largest grain radius"):
+    with pytest.raises(ConfigError, match="largest grain radius"):
         grain_scale_fields(tmp_path / "ds", cell=0.4)
 
 
@@ -285,7 +289,7 @@ def test_tilted_surface_angle_is_measured(tmp_path: Path, rpm: float, alpha: flo
     res = grain_scale_fields(tmp_path / "ds")
     info = res.sums.speeds[rpm]
     assert info.surface_angle_deg == pytest.approx(alpha, abs=0.5)
-    assert res.metadata()["surface_angle_deg"][f"{rpm:g}"] == info.surface_angle_deg
+    assert res.metadata()["surface_angle_deg"][rpm_label(rpm)] == info.surface_angle_deg
 
 
 def test_memory_is_per_cell_not_per_row(tmp_path: Path) -> None:

@@ -23,9 +23,10 @@ import pytest
 
 import drumrheo
 from drumrheo.config import load_config, run_seed, steps_per_frame
-from drumrheo.dataset import SCHEMAS, rpm_label
+from drumrheo.data.paths import checkpoint_path, manifest_path, part_name, rpm_label, run_dir
+from drumrheo.data.schemas import SCHEMAS
 from drumrheo.errors import ConfigError, DatasetError
-from drumrheo.runner import checkpoint_path, manifest_path, prepare_output, run_one
+from drumrheo.sim.runner import prepare_output, run_one
 
 RPM = 24.0
 N_FRAMES = 20
@@ -50,7 +51,7 @@ def small_config(**protocol: Any) -> dict[str, Any]:
 
 
 def table(out: Path, name: str) -> pl.DataFrame:
-    files = sorted((out / name / f"rpm={rpm_label(RPM)}" / "run=0").glob("part-*.parquet"),
+    files = sorted(run_dir(out, name, RPM, 0).glob("part-*.parquet"),
                    key=lambda p: int(p.stem.split("-")[1]))
     return pl.concat([pl.read_parquet(p) for p in files])
 
@@ -250,6 +251,14 @@ def test_rpm_labels_match_the_engine() -> None:
         assert core.rpm_label(rpm) == rpm_label(rpm) == f"{rpm:g}"
 
 
+def test_checkpoint_paths_match_the_engine(tmp_path: Path) -> None:
+    """drumrheo.data.paths spells the checkpoint path as rust/protocol.rs does."""
+    core: Any = importlib.import_module("drumrheo._core")
+    for rpm, run in ((6.0, 0), (2.5, 3), (1 / 3, 12)):
+        assert Path(core.checkpoint_path(str(tmp_path), rpm, run)) == checkpoint_path(
+            tmp_path, rpm, run)
+
+
 # --- errors: one line, the right class, exit 2 through the CLI -------------------------------
 
 
@@ -352,10 +361,10 @@ def assert_exit_2(proc: subprocess.CompletedProcess[str], *words: str) -> None:
 
 
 def _fake_run(root: Path, write: Any) -> Path:
-    path = root / "grains" / "rpm=6" / "run=0" / "part-0.parquet"
+    path = run_dir(root, "grains", 6, 0) / part_name(0)
     path.parent.mkdir(parents=True)
     write(path)
-    m = root / "runs" / "rpm=6" / "run=0.json"
+    m = manifest_path(root, 6, 0)
     m.parent.mkdir(parents=True)
     m.write_text(json.dumps({"rpm": 6.0, "run": 0, "seed": 1, "complete": True}))
     return path
