@@ -10,8 +10,9 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use drumrheo::packing::{build_world, settle};
-use drumrheo::{snapshot, DrumConfig, World};
+use drumrheo_engine::World;
+use drumrheo_run::packing::{build_world, settle};
+use drumrheo_run::{state_file, DrumConfig};
 
 const LMGC90_SWEEPS_PER_STEP: f64 = 680.0;
 const LMGC90_WALL_S_PER_SIM_S: f64 = 1160.0;
@@ -50,7 +51,7 @@ fn prepared(mode: &str, config: &DrumConfig, spinup: f64) -> World {
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join(format!("engine-{mode}-spinup{spinup}.state"));
     if let Ok(bytes) = std::fs::read(&path) {
-        if let Ok(w) = snapshot::restore(&bytes) {
+        if let Ok(w) = state_file::restore(&bytes) {
             eprintln!("restored {}", path.display());
             return w;
         }
@@ -84,7 +85,7 @@ fn prepared(mode: &str, config: &DrumConfig, spinup: f64) -> World {
         "spun up {spinup} s in {:.0} s wall",
         t1.elapsed().as_secs_f64()
     );
-    std::fs::write(&path, snapshot::save(&w)).unwrap();
+    std::fs::write(&path, state_file::save(&w)).unwrap();
     w
 }
 

@@ -1,4 +1,4 @@
-//! The analysis' accumulate kernel (rust/field_sums.rs) alone, on a grains dataset written by
+//! The analysis' accumulate kernel (rust/fields/src/field_sums.rs) alone, on a grains dataset written by
 //! benchmarks/analysis.py (or the engine): CPU time per grain-row of each pass, split into
 //! reading + decoding Parquet and the row kernel, with the kernel's own page decoder and with
 //! arrow-rs' reader, on one thread (CPU time, so that a shared machine does not blur it).
@@ -11,8 +11,8 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use drumrheo::field_sums::{
-    add_field_rows, add_surface_rows, field_sums, surface_sums, CellGrid, DecoderChoice,
+use drumrheo_fields::field_sums::{
+    add_field_rows, add_surface_rows, field_sums, surface_sums, DecoderChoice, DenseGrid,
     FieldParams, FieldRows, FieldScratch, GrainsFile, PassTiming, SurfaceRows, SurfaceScratch,
 };
 
@@ -124,7 +124,7 @@ fn kernel_only() {
             cell: 1.0,
             exact,
         };
-        let mut grid = CellGrid::default();
+        let mut grid = DenseGrid::default();
         let mut scratch = FieldScratch::default();
         let ns = best_ns_per_row(n, || {
             grid.reset();
@@ -146,7 +146,7 @@ fn kernel_only() {
         });
         println!("field kernel exact={exact:5}: {ns:5.1} ns/row CPU (best of 7)");
     }
-    let mut grid = CellGrid::default();
+    let mut grid = DenseGrid::default();
     let mut scratch = SurfaceScratch::default();
     let mut frames = Vec::new();
     let ns = best_ns_per_row(n, || {

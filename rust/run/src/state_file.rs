@@ -1,15 +1,19 @@
-//! Full state save/restore: a restored world continues bit-identically to an uninterrupted one.
+//! State files: the bytes of an engine [`Snapshot`]; a restored world continues bit-identically
+//! to an uninterrupted one.
 //!
 //! Layout (little endian): 16-byte magic, u64 length + JSON header (parameters, walls, step,
-//! counters, RNG), then the grain arrays in slot order and the warm-start cache, then an
-//! FNV-1a 64 checksum of everything before it, so a truncated or damaged file is refused
-//! instead of silently continuing from garbage.
+//! counters), then the grain arrays in slot order and the warm-start cache, then an FNV-1a 64
+//! checksum of everything before it, so a truncated or damaged file is refused instead of
+//! silently continuing from garbage.
+//!
+//! Files written before the engine dropped its never-drawn RNG carry an extra `rng` entry in
+//! the header; serde skips unknown header fields, so they restore unchanged and the magic stays
+//! `DRUMRHEO-STATE-1` (a reader older than that change refuses the new files: "missing field").
 
+use drumrheo_engine::grains::GrainSet;
+use drumrheo_engine::walls::{Drum, Segment};
+use drumrheo_engine::{EngineParams, Snapshot, World};
 use serde::{Deserialize, Serialize};
-
-use crate::grains::GrainSet;
-use crate::walls::{Drum, Segment};
-use crate::world::{EngineParams, World};
 
 const MAGIC: &[u8; 16] = b"DRUMRHEO-STATE-1";
 
@@ -24,7 +28,6 @@ struct Header {
     segments: Vec<Segment>,
     step: u64,
     unconverged_steps: u64,
-    rng: rand_pcg::Pcg64Mcg,
     n_grains: u64,
     n_cache: u64,
 }
@@ -39,19 +42,26 @@ fn fnv1a(bytes: &[u8]) -> u64 {
 }
 
 pub fn save(world: &World) -> Vec<u8> {
-    let g = &world.grains;
+    encode(world.snapshot())
+}
+
+pub fn restore(bytes: &[u8]) -> Result<World, SnapshotError> {
+    decode(bytes).map(World::from_snapshot)
+}
+
+fn encode(state: Snapshot) -> Vec<u8> {
+    let g = &state.grains;
     let header = Header {
-        params: world.params.clone(),
-        drum: world.drum,
-        segments: world.segments.clone(),
-        step: world.step,
-        unconverged_steps: world.unconverged_steps,
-        rng: world.rng.clone(),
+        params: state.params,
+        drum: state.drum,
+        segments: state.segments,
+        step: state.step,
+        unconverged_steps: state.unconverged_steps,
         n_grains: g.len() as u64,
-        n_cache: world.cache.len() as u64,
+        n_cache: state.cache.len() as u64,
     };
     let json = serde_json::to_vec(&header).expect("the header always serialises");
-    let mut out = Vec::with_capacity(64 + json.len() + g.len() * 84 + world.cache.len() * 24);
+    let mut out = Vec::with_capacity(64 + json.len() + g.len() * 84 + state.cache.len() * 24);
     out.extend_from_slice(MAGIC);
     out.extend_from_slice(&(json.len() as u64).to_le_bytes());
     out.extend_from_slice(&json);
@@ -73,7 +83,7 @@ pub fn save(world: &World) -> Vec<u8> {
             out.extend_from_slice(&x.to_le_bytes());
         }
     }
-    for &(k, r_n, r_t) in &world.cache {
+    for &(k, r_n, r_t) in &state.cache {
         out.extend_from_slice(&k.to_le_bytes());
         out.extend_from_slice(&r_n.to_le_bytes());
         out.extend_from_slice(&r_t.to_le_bytes());
@@ -113,7 +123,7 @@ impl Reader<'_> {
     }
 }
 
-pub fn restore(bytes: &[u8]) -> Result<World, SnapshotError> {
+fn decode(bytes: &[u8]) -> Result<Snapshot, SnapshotError> {
     if bytes.len() < MAGIC.len() + 16 || &bytes[..MAGIC.len()] != MAGIC {
         return Err(SnapshotError(
             "not a drumrheo state file (bad magic)".into(),
@@ -162,12 +172,57 @@ pub fn restore(bytes: &[u8]) -> Result<World, SnapshotError> {
     if r.pos != body.len() {
         return Err(SnapshotError("trailing bytes".into()));
     }
-    let mut world = World::new(header.params, grains, 0);
-    world.drum = header.drum;
-    world.segments = header.segments;
-    world.step = header.step;
-    world.unconverged_steps = header.unconverged_steps;
-    world.rng = header.rng;
-    world.cache = cache;
-    Ok(world)
+    Ok(Snapshot {
+        params: header.params,
+        drum: header.drum,
+        segments: header.segments,
+        step: header.step,
+        unconverged_steps: header.unconverged_steps,
+        grains,
+        cache,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small_world() -> World {
+        let mut g = GrainSet::default();
+        g.push(0.0, -0.04, 1.5e-3, 2700.0);
+        g.push(3.1e-3, -0.04, 1.6e-3, 2700.0);
+        let params = crate::config::engine_params(&crate::DrumConfig::preset("quick").unwrap());
+        let mut w = World::new(params, g).with_drum(0.05, 0.3);
+        w.advance(20).unwrap();
+        w
+    }
+
+    /// The bytes a writer from before the RNG's removal produced for the same world: the header
+    /// holds one more entry, `rng` (a serialised `Pcg64Mcg`), and the checksum covers it.
+    fn with_legacy_rng(bytes: &[u8]) -> Vec<u8> {
+        let head = MAGIC.len();
+        let len = u64::from_le_bytes(bytes[head..head + 8].try_into().unwrap()) as usize;
+        // Spliced as text: a `Pcg64Mcg` state is a u128, which a `serde_json::Value` cannot hold.
+        let header = std::str::from_utf8(&bytes[head + 8..head + 8 + len]).unwrap();
+        let rng = serde_json::to_string(&crate::config::rng_from_seed(7)).unwrap();
+        let json = format!("{{\"rng\":{rng},{}", &header[1..]).into_bytes();
+        let mut out = bytes[..head].to_vec();
+        out.extend_from_slice(&(json.len() as u64).to_le_bytes());
+        out.extend_from_slice(&json);
+        out.extend_from_slice(&bytes[head + 8 + len..bytes.len() - 8]);
+        let sum = fnv1a(&out);
+        out.extend_from_slice(&sum.to_le_bytes());
+        out
+    }
+
+    #[test]
+    fn state_files_with_the_legacy_rng_entry_still_restore() {
+        let w = small_world();
+        let bytes = save(&w);
+        let legacy = with_legacy_rng(&bytes);
+        assert_ne!(legacy, bytes);
+        let restored = restore(&legacy).unwrap();
+        assert_eq!(restored.snapshot(), w.snapshot());
+        assert_eq!(save(&restored), bytes);
+    }
 }

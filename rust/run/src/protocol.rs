@@ -40,8 +40,8 @@ use crate::packing::{build_world, SettleCriterion};
 use crate::recorder::{
     write_atomic, ContactColumns, GrainColumns, ParquetSink, RecordError, StatsRow, Table,
 };
-use crate::snapshot;
-use crate::world::{ContactRecords, GrainRecords, StepStats, World};
+use crate::state_file;
+use drumrheo_engine::{ContactRecords, GrainRecords, StepStats, World};
 
 /// Version of the dataset schema this engine writes (DESIGN.md `schema_version`).
 pub const SCHEMA_VERSION: u32 = 1;
@@ -489,7 +489,7 @@ fn fnv1a(bytes: &[u8]) -> u64 {
 /// phase `done`), FNV-1a 64 of everything before it.
 fn encode_checkpoint(pos: &Position, world: Option<&World>) -> Vec<u8> {
     let json = serde_json::to_vec(pos).expect("a position always serialises");
-    let state = world.map(snapshot::save).unwrap_or_default();
+    let state = world.map(state_file::save).unwrap_or_default();
     let mut out = Vec::with_capacity(40 + json.len() + state.len());
     out.extend_from_slice(CHECKPOINT_MAGIC);
     out.extend_from_slice(&(json.len() as u64).to_le_bytes());
@@ -532,7 +532,7 @@ fn decode_checkpoint(bytes: &[u8]) -> Result<(Position, Option<World>), String> 
     let world = if state.is_empty() {
         None
     } else {
-        Some(snapshot::restore(state).map_err(|e| e.to_string())?)
+        Some(state_file::restore(state).map_err(|e| e.to_string())?)
     };
     Ok((pos, world))
 }
@@ -1023,7 +1023,7 @@ pub fn run(
                     if w.params.threads != spec.threads {
                         // The thread pool is built with the world: rebuild it from its state.
                         w.params.threads = spec.threads;
-                        w = snapshot::restore(&snapshot::save(&w)).expect("own snapshot");
+                        w = state_file::restore(&state_file::save(&w)).expect("own snapshot");
                     }
                     w
                 }

@@ -4,6 +4,7 @@
 //! [`DrumConfig::validated`]); every error names the field, its value and the allowed range, so
 //! the engine itself can assume sane numbers.
 
+use drumrheo_engine::EngineParams;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
@@ -451,6 +452,30 @@ impl DrumConfig {
 
 fn one_line(text: &str) -> String {
     text.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+/// The numbers the engine's step needs, resolved from a validated config.
+pub fn engine_params(c: &DrumConfig) -> EngineParams {
+    let d = c.mean_diameter();
+    EngineParams {
+        dt: c.solver.dt,
+        theta: c.solver.theta,
+        gravity: 9.81,
+        e_n: c.contact.e_n,
+        e_n_wall: c.contact.e_n_wall,
+        e_t: c.contact.e_t,
+        mu: c.contact.mu,
+        mu_wall: c.contact.mu_wall,
+        tol: c.solver.tol,
+        check_every: c.solver.check_every,
+        max_checks: c.solver.max_checks,
+        relaxation: c.solver.relaxation,
+        alert: c.solver.alert_d * d,
+        resort_every: c.solver.resort_every,
+        threads: c.solver.threads,
+        max_speed: c.solver.max_speed,
+        mean_diameter: d,
+    }
 }
 
 /// SplitMix64's finaliser: spreads every input bit over the output (seeds that differ in one

@@ -8,9 +8,10 @@
 use rand_core::Rng;
 use rand_pcg::Pcg64Mcg;
 
-use crate::config::{rng_from_seed, ConfigError, DrumConfig};
-use crate::grains::GrainSet;
-use crate::world::{EngineError, EngineParams, World};
+use drumrheo_engine::grains::GrainSet;
+use drumrheo_engine::{EngineError, World};
+
+use crate::config::{engine_params, rng_from_seed, ConfigError, DrumConfig};
 
 fn uniform(rng: &mut Pcg64Mcg) -> f64 {
     (rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
@@ -82,10 +83,7 @@ pub fn build_world(config: &DrumConfig, seed: u64) -> Result<World, ConfigError>
     config.validate()?;
     let mut rng = rng_from_seed(seed);
     let grains = pack(config, &mut rng)?;
-    let mut world = World::new(EngineParams::from_config(config), grains, seed)
-        .with_drum(config.drum.radius, 0.0);
-    world.rng = rng;
-    Ok(world)
+    Ok(World::new(engine_params(config), grains).with_drum(config.drum.radius, 0.0))
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]

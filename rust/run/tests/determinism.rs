@@ -1,8 +1,10 @@
 //! Same config and seed → bit-identical state, on 1 thread or 2; a saved and restored world
 //! continues bit-identically to an uninterrupted one.
 
-use drumrheo::packing::{build_world, settle};
-use drumrheo::{snapshot, DrumConfig, World};
+use drumrheo_engine::World;
+use drumrheo_run::packing::{build_world, settle};
+use drumrheo_run::state_file as snapshot;
+use drumrheo_run::DrumConfig;
 
 /// A drum large enough (≈ 900 disks) that the broad phase really runs in parallel chunks.
 fn config(threads: u32) -> DrumConfig {

@@ -7,7 +7,7 @@
 //! Why a kernel: polars pays ~1.5 ns per elementwise pass over a column, and the exact
 //! disk–cell overlap needs some forty of them, plus a hash group-by, ~435 ns of CPU a grain-row
 //! in all; here a chunk of rows takes a few loops over contiguous columns and adds into a dense
-//! cell grid (`cell_grid`), the overlaps computed by `overlap`, the Parquet pages decoded by
+//! cell grid (`dense_grid`), the overlaps computed by `overlap`, the Parquet pages decoded by
 //! `row_group_columns`.
 //!
 //! Work items are (file, row group) pairs. Each item decodes only the columns it needs
@@ -36,8 +36,8 @@ use std::sync::Mutex;
 
 use rayon::prelude::*;
 
-use crate::cell_grid::add_slots;
-pub use crate::cell_grid::CellGrid;
+use crate::dense_grid::add_slots;
+pub use crate::dense_grid::DenseGrid;
 use crate::overlap::{overlap_chunk, ChunkPrimitives, Disks};
 use crate::row_group_columns::{Chunk, ColumnSpec, Decoder, Kind, ProjectedFile};
 use crate::simd::avx2_or_baseline;
@@ -259,7 +259,7 @@ fn work_items(opened: &[ProjectedFile]) -> Vec<(usize, usize)> {
 }
 
 /// Partial grids handed back after their merge, for the next work items to reuse.
-struct GridPool<const N: usize>(Mutex<Vec<CellGrid<N>>>);
+struct GridPool<const N: usize>(Mutex<Vec<DenseGrid<N>>>);
 
 impl<const N: usize> GridPool<N> {
     fn new() -> Self {
@@ -267,7 +267,7 @@ impl<const N: usize> GridPool<N> {
     }
 
     /// An empty grid (a reset one if any is back).
-    fn take(&self) -> CellGrid<N> {
+    fn take(&self) -> DenseGrid<N> {
         let mut grid = self
             .0
             .lock()
@@ -279,7 +279,7 @@ impl<const N: usize> GridPool<N> {
         grid
     }
 
-    fn give(&self, grid: CellGrid<N>) {
+    fn give(&self, grid: DenseGrid<N>) {
         if let Ok(mut v) = self.0.lock() {
             v.push(grid);
         }
@@ -372,7 +372,7 @@ pub const SURFACE_SLOTS: usize = 5;
 #[derive(Debug, Clone, Default)]
 pub struct SurfaceSums {
     pub frames: BTreeMap<i64, usize>,
-    pub grid: CellGrid<SURFACE_SLOTS>,
+    pub grid: DenseGrid<SURFACE_SLOTS>,
     pub timing: PassTiming,
 }
 
@@ -395,7 +395,7 @@ pub struct SurfaceScratch {
 /// Adds a chunk to the lab grid of side `d` (fields.py `_surface_pass`) and its distinct frames
 /// (consecutive repeats dropped) to `frames`.
 pub fn add_surface_rows(
-    grid: &mut CellGrid<SURFACE_SLOTS>,
+    grid: &mut DenseGrid<SURFACE_SLOTS>,
     frames: &mut Vec<u32>,
     rows: &SurfaceRows<'_>,
     d: f64,
@@ -474,7 +474,7 @@ thread_local! {
 struct SurfacePart {
     run: i64,
     frames: Vec<u32>,
-    grid: CellGrid<SURFACE_SLOTS>,
+    grid: DenseGrid<SURFACE_SLOTS>,
     timing: PassTiming,
 }
 
@@ -484,7 +484,7 @@ fn surface_item(
     rg: usize,
     d: f64,
     choice: DecoderChoice,
-    mut grid: CellGrid<SURFACE_SLOTS>,
+    mut grid: DenseGrid<SURFACE_SLOTS>,
 ) -> Result<SurfacePart> {
     let mut frames = Vec::new();
     let timing = SURFACE_SCRATCH.with_borrow_mut(|scratch| {
@@ -594,7 +594,7 @@ pub struct FieldParams {
 /// Raw sums per (run, ix, iz), and the pass's timing.
 #[derive(Debug, Clone, Default)]
 pub struct FieldSums {
-    pub runs: BTreeMap<i64, CellGrid<N_FIELD>>,
+    pub runs: BTreeMap<i64, DenseGrid<N_FIELD>>,
     pub timing: PassTiming,
 }
 
@@ -627,7 +627,7 @@ pub struct FieldScratch {
 /// analysis frame (lengths in d), cell assignment, drum-frame velocity, the sums and (if
 /// `p.exact`) the overlap primitives.
 pub fn add_field_rows(
-    grid: &mut CellGrid<N_FIELD>,
+    grid: &mut DenseGrid<N_FIELD>,
     rows: &FieldRows<'_>,
     p: &FieldParams,
     scratch: &mut FieldScratch,
@@ -717,7 +717,7 @@ struct Sums<'a> {
 /// of the cell: the additions scatter at random into a grid of ~1.6 MB, which costs more than
 /// the arithmetic.
 fn scatter<const EXACT: bool>(
-    grid: &mut CellGrid<N_FIELD>,
+    grid: &mut DenseGrid<N_FIELD>,
     ci: &[i32],
     cj: &[i32],
     rows: &Sums<'_>,
@@ -805,8 +805,8 @@ fn field_item(
     rg: usize,
     p: &FieldParams,
     choice: DecoderChoice,
-    mut grid: CellGrid<N_FIELD>,
-) -> Result<(i64, CellGrid<N_FIELD>, PassTiming)> {
+    mut grid: DenseGrid<N_FIELD>,
+) -> Result<(i64, DenseGrid<N_FIELD>, PassTiming)> {
     let timing = FIELD_SCRATCH.with_borrow_mut(|scratch| {
         read_item(&file.path, pf, rg, choice, |chunk| {
             let rows = FieldRows {
@@ -924,9 +924,9 @@ mod tests {
             syx: &syx,
             syy: &syy,
         };
-        let mut grid = CellGrid::<N_FIELD>::default();
+        let mut grid = DenseGrid::<N_FIELD>::default();
         add_field_rows(&mut grid, &rows, &p, &mut FieldScratch::default()).unwrap();
-        let mut want = CellGrid::<N_FIELD>::default();
+        let mut want = DenseGrid::<N_FIELD>::default();
         for k in 0..n {
             let x_d = (x[k] * p.e_x[0] + y[k] * p.e_x[1]) / d;
             let z_d = (x[k] * p.e_z[0] + y[k] * p.e_z[1]) / d;

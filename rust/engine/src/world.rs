@@ -11,16 +11,15 @@
 
 use std::time::Instant;
 
-use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
 
 use crate::broad_phase::CellGrid;
-use crate::config::DrumConfig;
 use crate::grains::GrainSet;
 use crate::solver::{self, BodyVel, Criteria, SolverContact, SolverSettings};
 use crate::walls::{Drum, Partner, Segment};
 
-/// Numbers the step needs, resolved from a `DrumConfig` (or set directly by tests).
+/// Numbers the step needs, resolved from a `DrumConfig` by `drumrheo-run` (or set directly by
+/// tests).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EngineParams {
     pub dt: f64,
@@ -46,29 +45,6 @@ pub struct EngineParams {
 }
 
 impl EngineParams {
-    pub fn from_config(c: &DrumConfig) -> Self {
-        let d = c.mean_diameter();
-        Self {
-            dt: c.solver.dt,
-            theta: c.solver.theta,
-            gravity: 9.81,
-            e_n: c.contact.e_n,
-            e_n_wall: c.contact.e_n_wall,
-            e_t: c.contact.e_t,
-            mu: c.contact.mu,
-            mu_wall: c.contact.mu_wall,
-            tol: c.solver.tol,
-            check_every: c.solver.check_every,
-            max_checks: c.solver.max_checks,
-            relaxation: c.solver.relaxation,
-            alert: c.solver.alert_d * d,
-            resort_every: c.solver.resort_every,
-            threads: c.solver.threads,
-            max_speed: c.solver.max_speed,
-            mean_diameter: d,
-        }
-    }
-
     fn solver_settings(&self) -> SolverSettings {
         SolverSettings {
             tol: self.tol,
@@ -154,69 +130,26 @@ impl ContactSet {
     }
 }
 
-/// Contact status as recorded: 0 open (no impulse), 1 stick, 2 slip.
-pub fn contact_status(r_n: f64, r_t: f64, mu: f64) -> u8 {
-    if r_n <= 0.0 {
-        0
-    } else if r_t.abs() >= mu * r_n * (1.0 - 1e-9) {
-        2
-    } else {
-        1
-    }
-}
-
-/// Id-ordered per-grain records of the current state (reused buffers).
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct GrainRecords {
-    pub radius: Vec<f64>,
-    pub x: Vec<f64>,
-    pub y: Vec<f64>,
-    pub vx: Vec<f64>,
-    pub vy: Vec<f64>,
-    pub omega: Vec<f64>,
-    pub sxx: Vec<f64>,
-    pub sxy: Vec<f64>,
-    pub syx: Vec<f64>,
-    pub syy: Vec<f64>,
-    pub n_contacts: Vec<u16>,
-}
-
-/// Id-ordered records of the active contacts (forces in N per m).
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct ContactRecords {
-    pub i: Vec<i32>,
-    pub j: Vec<i32>,
-    pub cx: Vec<f64>,
-    pub cy: Vec<f64>,
-    pub nx: Vec<f64>,
-    pub ny: Vec<f64>,
-    pub gap: Vec<f64>,
-    pub f_n: Vec<f64>,
-    pub f_t: Vec<f64>,
-    pub status: Vec<u8>,
-}
-
 pub struct World {
     pub params: EngineParams,
     pub grains: GrainSet,
     pub drum: Option<Drum>,
     pub segments: Vec<Segment>,
     pub(crate) step: u64,
-    pub(crate) rng: Pcg64Mcg,
     pub(crate) unconverged_steps: u64,
     /// Impulses of the last step by (slot_i << 32 | partner code), sorted: the warm start.
     pub(crate) cache: Vec<(u64, f64, f64)>,
     stats: StepStats,
     times: StageTimes,
-    contacts: ContactSet,
+    pub(crate) contacts: ContactSet,
     solver_contacts: Vec<SolverContact>,
     solver_workspace: solver::Workspace,
     bodies: Vec<BodyVel>,
     grid: CellGrid,
     pairs: Vec<(u32, u32)>,
     pair_scratch: Vec<(u32, u32)>,
-    x_pred: Vec<f64>,
-    y_pred: Vec<f64>,
+    pub(crate) x_pred: Vec<f64>,
+    pub(crate) y_pred: Vec<f64>,
     v_begin: Vec<BodyVel>,
     new_cache: Vec<(u64, f64, f64)>,
     wall_scratch: Vec<(Partner, f64, [f64; 2], f64)>,
@@ -228,7 +161,7 @@ fn key(slot_i: u32, partner: Partner) -> u64 {
 }
 
 impl World {
-    pub fn new(params: EngineParams, grains: GrainSet, seed: u64) -> Self {
+    pub fn new(params: EngineParams, grains: GrainSet) -> Self {
         let pool = (params.threads > 1).then(|| {
             rayon::ThreadPoolBuilder::new()
                 .num_threads(params.threads as usize)
@@ -241,7 +174,6 @@ impl World {
             drum: None,
             segments: Vec::new(),
             step: 0,
-            rng: crate::config::rng_from_seed(seed),
             unconverged_steps: 0,
             cache: Vec::new(),
             stats: StepStats::default(),
@@ -733,110 +665,5 @@ impl World {
         let yp: Vec<f64> = order.iter().map(|&s| self.y_pred[s as usize]).collect();
         self.x_pred = xp;
         self.y_pred = yp;
-    }
-
-    /// Per-grain records by id: state, contact moment S = Σ ℓ ⊗ f (f = impulse / h, ℓ from
-    /// the grain's centre at q̃ to the contact point) and the number of loaded contacts.
-    pub fn grain_records(&self, out: &mut GrainRecords) {
-        let g = &self.grains;
-        let n = g.len();
-        for v in [
-            &mut out.radius,
-            &mut out.x,
-            &mut out.y,
-            &mut out.vx,
-            &mut out.vy,
-            &mut out.omega,
-            &mut out.sxx,
-            &mut out.sxy,
-            &mut out.syx,
-            &mut out.syy,
-        ] {
-            v.clear();
-            v.resize(n, 0.0);
-        }
-        out.n_contacts.clear();
-        out.n_contacts.resize(n, 0);
-        for s in 0..n {
-            let id = g.id[s] as usize;
-            out.radius[id] = g.radius[s];
-            out.x[id] = g.x[s];
-            out.y[id] = g.y[s];
-            out.vx[id] = g.vx[s];
-            out.vy[id] = g.vy[s];
-            out.omega[id] = g.omega[s];
-        }
-        let h = self.params.dt;
-        let c = &self.contacts;
-        let predicted = self.x_pred.len() == n;
-        for k in 0..c.len() {
-            let (r_n, r_t) = (c.r_n[k], c.r_t[k]);
-            if r_n == 0.0 && r_t == 0.0 {
-                continue;
-            }
-            let (nx, ny) = (c.nx[k], c.ny[k]);
-            let f = [(r_n * nx - r_t * ny) / h, (r_n * ny + r_t * nx) / h];
-            let mut add = |slot: usize, sign: f64| {
-                let id = g.id[slot] as usize;
-                let (px, py) = if predicted {
-                    (self.x_pred[slot], self.y_pred[slot])
-                } else {
-                    (g.x[slot], g.y[slot])
-                };
-                let l = [c.cx[k] - px, c.cy[k] - py];
-                out.sxx[id] += sign * l[0] * f[0];
-                out.sxy[id] += sign * l[0] * f[1];
-                out.syx[id] += sign * l[1] * f[0];
-                out.syy[id] += sign * l[1] * f[1];
-                out.n_contacts[id] = out.n_contacts[id].saturating_add(1);
-            };
-            add(c.slot_i[k] as usize, 1.0);
-            if let Partner::Grain(j) = c.partner[k] {
-                add(j as usize, -1.0);
-            }
-        }
-    }
-
-    /// The active contacts by grain id (j = −1 drum, −2−k segment k), forces in N per m.
-    pub fn contact_records(&self, out: &mut ContactRecords) {
-        let c = &self.contacts;
-        let g = &self.grains;
-        let h = self.params.dt;
-        *out = ContactRecords::default();
-        for k in 0..c.len() {
-            let (j, mu) = match c.partner[k] {
-                Partner::Grain(j) => (g.id[j as usize] as i32, self.params.mu),
-                Partner::Drum => (-1, self.params.mu_wall),
-                Partner::Segment(s) => (-2 - s as i32, self.params.mu_wall),
-            };
-            out.i.push(g.id[c.slot_i[k] as usize] as i32);
-            out.j.push(j);
-            out.cx.push(c.cx[k]);
-            out.cy.push(c.cy[k]);
-            out.nx.push(c.nx[k]);
-            out.ny.push(c.ny[k]);
-            out.gap.push(c.gap[k]);
-            out.f_n.push(c.r_n[k] / h);
-            out.f_t.push(c.r_t[k] / h);
-            out.status.push(contact_status(c.r_n[k], c.r_t[k], mu));
-        }
-    }
-
-    /// Angle of the free surface from the horizontal, degrees, positive when the bed is raised
-    /// on the side the drum carries it to for CCW rotation (+x). For a bed with a flat surface
-    /// in a circle, the line from the axis to the bed's centroid is perpendicular to the surface.
-    pub fn surface_angle_deg(&self) -> f64 {
-        let g = &self.grains;
-        let (mut sx, mut sy, mut sm) = (0.0, 0.0, 0.0);
-        for i in 0..g.len() {
-            let m = 1.0 / g.inv_mass[i];
-            sx += m * g.x[i];
-            sy += m * g.y[i];
-            sm += m;
-        }
-        if sm == 0.0 {
-            return 0.0;
-        }
-        (sx / sm).atan2(-(sy / sm)).to_degrees()
     }
 }

@@ -13,7 +13,7 @@ pub const MAX_GRID_CELLS: usize = 1 << 22;
 const GROW_MARGIN: i64 = 8;
 
 #[derive(Debug, Clone)]
-pub struct CellGrid<const N: usize> {
+pub struct DenseGrid<const N: usize> {
     i0: i32,
     j0: i32,
     ni: usize,
@@ -21,7 +21,7 @@ pub struct CellGrid<const N: usize> {
     cells: Vec<[f64; N]>,
 }
 
-impl<const N: usize> Default for CellGrid<N> {
+impl<const N: usize> Default for DenseGrid<N> {
     fn default() -> Self {
         Self {
             i0: 0,
@@ -33,7 +33,7 @@ impl<const N: usize> Default for CellGrid<N> {
     }
 }
 
-impl<const N: usize> CellGrid<N> {
+impl<const N: usize> DenseGrid<N> {
     /// Zeroes every slot, keeping the box and the allocation: the next work item, which
     /// usually touches the same cells, then neither grows the box nor touches fresh memory.
     pub fn reset(&mut self) {
@@ -123,7 +123,7 @@ impl<const N: usize> CellGrid<N> {
     /// Merges `other` into self: `combine(mine, theirs)` for every touched cell of `other`.
     pub fn merge(
         &mut self,
-        other: &CellGrid<N>,
+        other: &DenseGrid<N>,
         combine: impl Fn(&mut [f64; N], &[f64; N]),
     ) -> Result<(), String> {
         if other.ni == 0 {
@@ -176,11 +176,11 @@ mod tests {
 
     #[test]
     fn grid_grows_and_merges_in_place() {
-        let mut a = CellGrid::<2>::default();
+        let mut a = DenseGrid::<2>::default();
         a.at(0, 0).unwrap()[0] += 1.0;
         a.at(-30, 40).unwrap()[0] += 1.0;
         a.at(-30, 40).unwrap()[1] += 2.5;
-        let mut b = CellGrid::<2>::default();
+        let mut b = DenseGrid::<2>::default();
         b.at(100, -7).unwrap()[0] += 1.0;
         b.at(-30, 40).unwrap()[0] += 1.0;
         a.merge(&b, add_slots).unwrap();
@@ -198,7 +198,7 @@ mod tests {
 
     #[test]
     fn a_reset_grid_is_empty_and_keeps_its_box() {
-        let mut a = CellGrid::<3>::default();
+        let mut a = DenseGrid::<3>::default();
         a.cover(-5, 5, 0, 9).unwrap();
         let k = a.index(2, 3);
         a.cells_mut()[k] = [1.0, 2.0, 3.0];

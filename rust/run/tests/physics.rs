@@ -1,8 +1,9 @@
 //! The engine cases of PHYSICS.md §6, each against its analytic value.
 
-use drumrheo::grains::GrainSet;
-use drumrheo::packing::{build_world, settle};
-use drumrheo::{DrumConfig, EngineParams, World};
+use drumrheo_engine::grains::GrainSet;
+use drumrheo_engine::{EngineParams, World};
+use drumrheo_run::packing::{build_world, settle};
+use drumrheo_run::DrumConfig;
 
 const DENSITY: f64 = 2700.0;
 
@@ -38,7 +39,7 @@ fn one_disk(x: f64, y: f64, r: f64) -> GrainSet {
 fn free_fall_is_exact_to_round_off() {
     // θ = 1/2 is the trapezoidal rule: exact for constant acceleration.
     let (h, g0) = (1e-3, 9.81);
-    let mut w = World::new(params(h, g0), one_disk(0.0, 1.0, 1.5e-3), 0);
+    let mut w = World::new(params(h, g0), one_disk(0.0, 1.0, 1.5e-3));
     w.grains.vx[0] = 0.3;
     w.grains.vy[0] = 2.0;
     w.advance(1000).unwrap();
@@ -60,7 +61,7 @@ fn resting_disk_keeps_its_gap_and_carries_its_weight() {
     let d = 2.0 * r;
     // A hair of overlap so the contact is active from the first step.
     let y0 = -(big_r - r) - 1e-12;
-    let mut w = World::new(params(5e-4, 9.81), one_disk(0.0, y0, r), 0).with_drum(big_r, 0.0);
+    let mut w = World::new(params(5e-4, 9.81), one_disk(0.0, y0, r)).with_drum(big_r, 0.0);
     let gap0 = big_r - w.grains.y[0].abs() - r;
     let m = w.grains.mass(0);
     for _ in 0..10_000 {
@@ -85,7 +86,7 @@ fn normal_wall_impact_rebounds_with_e_n() {
     let r = 1.5e-3;
     let mut p = params(1e-4, 0.0);
     p.e_n_wall = 0.46;
-    let mut w = World::new(p, one_disk(0.0, r + 2e-4, r), 0).with_segment([-1.0, 0.0], [1.0, 0.0]);
+    let mut w = World::new(p, one_disk(0.0, r + 2e-4, r)).with_segment([-1.0, 0.0], [1.0, 0.0]);
     w.grains.vy[0] = -1.0;
     for _ in 0..100 {
         w.step().unwrap();
@@ -100,7 +101,7 @@ fn head_on_impact_keeps_momentum_and_rebounds_with_e_n() {
     let mut g = GrainSet::default();
     g.push(-2.0e-3, 0.0, 1.5e-3, DENSITY);
     g.push(2.0e-3, 0.0, 1.8e-3, DENSITY);
-    let mut w = World::new(params(1e-5, 0.0), g, 0);
+    let mut w = World::new(params(1e-5, 0.0), g);
     w.grains.vx[0] = 1.0;
     w.grains.vx[1] = -0.5;
     let (m0, m1) = (w.grains.mass(0), w.grains.mass(1));
@@ -128,7 +129,7 @@ fn incline(alpha: f64, mu: f64) -> (f64, f64) {
     // Wall through the origin, going down to the right; n = (sin α, cos α) points into the disk.
     let a = [-c, s];
     let b = [c, -s];
-    let mut w = World::new(p, one_disk(r * s - 1e-14, r * c - 1e-14, r), 0).with_segment(a, b);
+    let mut w = World::new(p, one_disk(r * s - 1e-14, r * c - 1e-14, r)).with_segment(a, b);
     let steps = 2000;
     w.advance(steps).unwrap();
     let t = w.time();
@@ -177,8 +178,7 @@ fn single_disk_in_rotating_drum_rolls_without_slip() {
     let mut p = params(5e-4, 9.81);
     p.tol = 1e-6;
     p.check_every = 5;
-    let mut w =
-        World::new(p, one_disk(0.0, -(big_r - r) - 1e-12, r), 0).with_drum(big_r, omega_drum);
+    let mut w = World::new(p, one_disk(0.0, -(big_r - r) - 1e-12, r)).with_drum(big_r, omega_drum);
     w.advance(4000).unwrap();
     // Rolling without slip about the bottom: ω r = Ω R at the contact, averaged over the
     // rolling-pendulum oscillation that the spin-up leaves behind.

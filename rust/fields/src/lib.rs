@@ -1,0 +1,15 @@
+//! drumrheo-fields: the compiled accumulate kernel of the analysis (`drumrheo.fields`).
+//!
+//! One idea: read grains Parquet files and add their rows into per-cell sums. [`field_sums`]
+//! runs the surface and field passes over work items; [`overlap`] gives the exact disk–cell
+//! overlaps, [`dense_grid`] the cells the sums go into, [`row_group_columns`] the decoded
+//! Parquet pages.
+//!
+//! It reads the dataset's schema and nothing else: it must not depend on the engine or the run
+//! crate, so it analyses files written by any engine that follows the schema.
+
+pub mod dense_grid;
+pub mod field_sums;
+pub mod overlap;
+pub mod row_group_columns;
+mod simd;

@@ -1,0 +1,186 @@
+//! The `World` class: one simulated drum, built from a config or a state file, stepped with the
+//! GIL released, and read back as numpy arrays by grain id.
+
+use pyo3::prelude::*;
+use pyo3::types::{PyBytes, PyDict};
+
+use drumrheo_engine::{ContactRecords, GrainRecords, World};
+use drumrheo_run::packing::{build_world, settle};
+use drumrheo_run::{state_file, ConfigError, DrumConfig};
+
+use crate::{array, Error, Result};
+
+/// One simulated drum.
+#[pyclass(module = "drumrheo._core", name = "World")]
+pub(crate) struct PyWorld {
+    world: World,
+    config: Option<DrumConfig>,
+    grains: GrainRecords,
+}
+
+#[pymethods]
+impl PyWorld {
+    /// A packed drum at rest from a resolved config (JSON) and a seed.
+    #[staticmethod]
+    fn from_config(json: &str, seed: u64) -> Result<Self> {
+        let config = DrumConfig::from_json(json)?;
+        let world = build_world(&config, seed)?;
+        Ok(Self {
+            world,
+            config: Some(config),
+            grains: GrainRecords::default(),
+        })
+    }
+
+    #[staticmethod]
+    fn restore(data: &[u8], config_json: Option<&str>) -> Result<Self> {
+        let world = state_file::restore(data)?;
+        let config = match config_json {
+            Some(j) => Some(DrumConfig::from_json(j)?),
+            None => None,
+        };
+        Ok(Self {
+            world,
+            config,
+            grains: GrainRecords::default(),
+        })
+    }
+
+    fn save<'py>(&self, py: Python<'py>) -> Bound<'py, PyBytes> {
+        PyBytes::new(py, &state_file::save(&self.world))
+    }
+
+    /// Settles under gravity with the drum at rest; returns (steps, time, mean KE, settled).
+    fn settle(&mut self, py: Python<'_>) -> Result<(u64, f64, f64, bool)> {
+        let config = self
+            .config
+            .clone()
+            .ok_or_else(|| Error::Config(ConfigError("settle needs the world's config".into())))?;
+        let world = &mut self.world;
+        let mut interrupted = false;
+        let mut checked = std::time::Instant::now();
+        let report = py.detach(|| {
+            settle(world, &config, |_| {
+                if checked.elapsed().as_millis() > 200 {
+                    checked = std::time::Instant::now();
+                    interrupted = Python::attach(|py| py.check_signals().is_err());
+                }
+                !interrupted
+            })
+        });
+        if interrupted {
+            return Err(pyo3::exceptions::PyKeyboardInterrupt::new_err(
+                "interrupted while settling",
+            )
+            .into());
+        }
+        let r = report?;
+        Ok((r.steps, r.time, r.mean_kinetic_energy, r.settled))
+    }
+
+    /// Advances `n` steps with the GIL released, checking for Ctrl-C every `chunk` steps.
+    #[pyo3(signature = (n, chunk = 200))]
+    fn advance(&mut self, py: Python<'_>, n: u64, chunk: u64) -> Result<()> {
+        let mut left = n;
+        while left > 0 {
+            let k = left.min(chunk.max(1));
+            let world = &mut self.world;
+            py.detach(|| world.advance(k))?;
+            left -= k;
+            py.check_signals()?;
+        }
+        Ok(())
+    }
+
+    fn set_rpm(&mut self, rpm: f64) {
+        self.world.set_drum_omega(DrumConfig::omega(rpm));
+    }
+
+    #[getter]
+    fn drum_omega(&self) -> f64 {
+        self.world.drum.map_or(0.0, |d| d.omega)
+    }
+
+    #[getter]
+    fn step(&self) -> u64 {
+        self.world.step_count()
+    }
+
+    #[getter]
+    fn time(&self) -> f64 {
+        self.world.time()
+    }
+
+    #[getter]
+    fn n_grains(&self) -> usize {
+        self.world.grains.len()
+    }
+
+    #[getter]
+    fn unconverged_steps(&self) -> u64 {
+        self.world.unconverged_steps()
+    }
+
+    fn surface_angle_deg(&self) -> f64 {
+        self.world.surface_angle_deg()
+    }
+
+    /// Statistics of the last step.
+    fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let s = self.world.stats();
+        let d = PyDict::new(py);
+        d.set_item("step", s.step)?;
+        d.set_item("time", s.time)?;
+        d.set_item("candidate_contacts", s.candidate_contacts)?;
+        d.set_item("active_contacts", s.active_contacts)?;
+        d.set_item("sweeps", s.sweeps)?;
+        d.set_item("converged", s.converged)?;
+        d.set_item("mean_dv_or", s.mean_dv_or)?;
+        d.set_item("quad_dv", s.quad_dv)?;
+        d.set_item("quad_dvr", s.quad_dvr)?;
+        d.set_item("max_overlap", s.max_overlap)?;
+        d.set_item("kinetic_energy", s.kinetic_energy)?;
+        d.set_item("wall_torque", s.wall_torque)?;
+        d.set_item("wall_power", s.wall_power)?;
+        d.set_item("wall_force", (s.wall_force[0], s.wall_force[1]))?;
+        d.set_item("unconverged_steps", self.world.unconverged_steps())?;
+        Ok(d)
+    }
+
+    /// Per-grain state and contact moments by grain id, as numpy arrays.
+    fn grains<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        self.world.grain_records(&mut self.grains);
+        let g = self.grains.clone();
+        let d = PyDict::new(py);
+        d.set_item("radius", array(py, g.radius))?;
+        d.set_item("x", array(py, g.x))?;
+        d.set_item("y", array(py, g.y))?;
+        d.set_item("vx", array(py, g.vx))?;
+        d.set_item("vy", array(py, g.vy))?;
+        d.set_item("omega", array(py, g.omega))?;
+        d.set_item("sxx", array(py, g.sxx))?;
+        d.set_item("sxy", array(py, g.sxy))?;
+        d.set_item("syx", array(py, g.syx))?;
+        d.set_item("syy", array(py, g.syy))?;
+        d.set_item("n_contacts", array(py, g.n_contacts))?;
+        Ok(d)
+    }
+
+    /// Active contacts of the last step by grain id (j = -1 drum), forces in N per m.
+    fn contacts<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let mut c = ContactRecords::default();
+        self.world.contact_records(&mut c);
+        let d = PyDict::new(py);
+        d.set_item("i", array(py, c.i))?;
+        d.set_item("j", array(py, c.j))?;
+        d.set_item("cx", array(py, c.cx))?;
+        d.set_item("cy", array(py, c.cy))?;
+        d.set_item("nx", array(py, c.nx))?;
+        d.set_item("ny", array(py, c.ny))?;
+        d.set_item("gap", array(py, c.gap))?;
+        d.set_item("rn", array(py, c.f_n))?;
+        d.set_item("rt", array(py, c.f_t))?;
+        d.set_item("status", array(py, c.status))?;
+        Ok(d)
+    }
+}

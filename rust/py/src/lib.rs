@@ -1,0 +1,117 @@
+//! drumrheo-py: the thin pyo3 module `drumrheo._core`, one file per API area: [`config`],
+//! [`engine`] (the `World` class), [`run`] (one run of the protocol) and [`fields`] (the
+//! analysis kernel).
+//!
+//! One idea: convert arguments, release the GIL around long loops (checking for Ctrl-C between
+//! chunks) and map errors at one point, [`Error`] → `PyErr`, onto the classes of
+//! `drumrheo.errors`. Docstrings and argument handling live in the Python wrappers.
+//!
+//! The only crate that knows Python: nothing depends on it, and it holds no logic the Rust
+//! tests would miss (it is not a default member, since its test binaries need libpython).
+
+mod config;
+mod engine;
+mod fields;
+mod run;
+
+use numpy::{IntoPyArray, PyArray1};
+use pyo3::prelude::*;
+
+use drumrheo_engine::EngineError;
+use drumrheo_fields::field_sums::KernelError;
+use drumrheo_run::protocol::{RunError, RunErrorKind};
+use drumrheo_run::state_file::SnapshotError;
+use drumrheo_run::ConfigError;
+
+/// The Python classes errors map to, imported (not created) so that `except ConfigError` in
+/// Python catches what Rust raises.
+mod py_errors {
+    pyo3::import_exception!(drumrheo.errors, ConfigError);
+    pyo3::import_exception!(drumrheo.errors, DatasetError);
+    pyo3::import_exception!(drumrheo.errors, SimulationError);
+}
+
+/// Every error the bindings raise. The crates' errors are foreign to this crate and so is
+/// `PyErr`, so they meet here: one `From` per crate error into this, one into `PyErr`.
+pub(crate) enum Error {
+    Config(ConfigError),
+    Engine(EngineError),
+    State(SnapshotError),
+    Run(RunError),
+    Kernel(KernelError),
+    /// Arguments that do not describe a dataset (e.g. paths and runs of different lengths).
+    Dataset(String),
+    /// Raised by Python itself (a callback, a conversion, Ctrl-C): passed through unchanged.
+    Python(PyErr),
+}
+
+pub(crate) type Result<T> = std::result::Result<T, Error>;
+
+impl From<ConfigError> for Error {
+    fn from(e: ConfigError) -> Self {
+        Error::Config(e)
+    }
+}
+
+impl From<EngineError> for Error {
+    fn from(e: EngineError) -> Self {
+        Error::Engine(e)
+    }
+}
+
+impl From<SnapshotError> for Error {
+    fn from(e: SnapshotError) -> Self {
+        Error::State(e)
+    }
+}
+
+impl From<RunError> for Error {
+    fn from(e: RunError) -> Self {
+        Error::Run(e)
+    }
+}
+
+impl From<KernelError> for Error {
+    fn from(e: KernelError) -> Self {
+        Error::Kernel(e)
+    }
+}
+
+impl From<PyErr> for Error {
+    fn from(e: PyErr) -> Self {
+        Error::Python(e)
+    }
+}
+
+impl From<Error> for PyErr {
+    fn from(e: Error) -> Self {
+        use py_errors::{ConfigError, DatasetError, SimulationError};
+        match e {
+            Error::Config(e) => ConfigError::new_err(e.0),
+            Error::Engine(e) => SimulationError::new_err(e.to_string()),
+            Error::State(e) => DatasetError::new_err(e.to_string()),
+            Error::Run(e) => match e.kind {
+                RunErrorKind::Config => ConfigError::new_err(e.message),
+                RunErrorKind::Engine => SimulationError::new_err(e.message),
+                RunErrorKind::Io | RunErrorKind::Checkpoint => DatasetError::new_err(e.message),
+            },
+            Error::Kernel(e) => DatasetError::new_err(e.0),
+            Error::Dataset(message) => DatasetError::new_err(message),
+            Error::Python(e) => e,
+        }
+    }
+}
+
+pub(crate) fn array<'py, T: numpy::Element>(py: Python<'py>, v: Vec<T>) -> Bound<'py, PyArray1<T>> {
+    v.into_pyarray(py)
+}
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("__version__", drumrheo_run::VERSION)?;
+    config::register(m)?;
+    m.add_class::<engine::PyWorld>()?;
+    run::register(m)?;
+    fields::register(m)?;
+    Ok(())
+}
