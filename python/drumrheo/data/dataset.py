@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,8 +35,10 @@ from drumrheo.data.paths import (
 )
 from drumrheo.data.schemas import (
     ALTERNATIVE_TYPES,
+    EXACT_TYPES,
     HIVE_SCHEMA,
     METADATA_KEY,
+    REQUIRED_COLUMNS,
     REQUIRED_METADATA,
     SCHEMA_VERSION,
     SCHEMAS,
@@ -53,8 +56,44 @@ def _parse_rpm(text: str, where: Path) -> float:
         raise DatasetError(f"{where}: partition 'rpm={text}' is not a number") from None
 
 
-def _read_footer(path: Path, table: str) -> dict[str, Any]:
-    """Check one Parquet file's footer against the contract; return its drumrheo metadata."""
+def _kind(dtype: pa.DataType) -> str:
+    if pa.types.is_integer(dtype) or pa.types.is_floating(dtype):
+        return "number"
+    if pa.types.is_string(dtype) or pa.types.is_large_string(dtype):
+        return "text"
+    return str(dtype)
+
+
+def _check_columns(path: Path, table: str, schema: pa.Schema) -> None:
+    """The columns of one file against docs/dataset.md: the required ones present; every known
+    column of the exact type (grains) or of the same kind, number or text (stats, contacts: cast
+    when scanned); columns the contract does not know are allowed and left alone."""
+    names = set(schema.names)
+    missing = [c for c in REQUIRED_COLUMNS[table] if c not in names]
+    if missing:
+        raise DatasetError(
+            f"{path}: foreign Parquet file (a {table} table needs columns {', '.join(missing)})"
+        )
+    for f in SCHEMAS[table]:
+        if f.name not in names:
+            continue
+        got = schema.field(f.name).type
+        if table in EXACT_TYPES:
+            allowed = (f.type, *ALTERNATIVE_TYPES.get((table, f.name), ()))
+            if not any(got.equals(t) for t in allowed):
+                raise DatasetError(
+                    f"{path}: column '{f.name}' has type {got}, expected {f.type}"
+                )
+        elif _kind(got) != _kind(f.type):
+            raise DatasetError(
+                f"{path}: column '{f.name}' has type {got}, expected a {_kind(f.type)} "
+                f"column ({f.type})"
+            )
+
+
+def _read_footer(path: Path, table: str) -> tuple[dict[str, Any], list[str]]:
+    """Check one Parquet file's footer against the contract; return its drumrheo metadata and
+    its column names."""
     try:
         schema = pq.read_schema(path)
     except (pa.ArrowInvalid, OSError) as err:
@@ -80,19 +119,8 @@ def _read_footer(path: Path, table: str) -> dict[str, Any]:
     missing_meta = [k for k in REQUIRED_METADATA if k not in meta]
     if missing_meta:
         raise DatasetError(f"{path}: '{METADATA_KEY}' metadata lacks {', '.join(missing_meta)}")
-    expected = SCHEMAS[table]
-    names = set(schema.names)
-    missing = [f.name for f in expected if f.name not in names]
-    if missing:
-        raise DatasetError(
-            f"{path}: foreign Parquet file (a {table} table needs columns {', '.join(missing)})"
-        )
-    for f in expected:
-        got = schema.field(f.name).type
-        allowed = (f.type, *ALTERNATIVE_TYPES.get((table, f.name), ()))
-        if not any(got.equals(t) for t in allowed):
-            raise DatasetError(f"{path}: column '{f.name}' has type {got}, expected {f.type}")
-    return meta
+    _check_columns(path, table, schema)
+    return meta, list(schema.names)
 
 
 @dataclass
@@ -167,10 +195,13 @@ class Dataset:
     are None when the dataset has no such table.
     """
 
-    def __init__(self, root: Path, runs: dict[RunKey, _RunFiles], meta: dict[RunKey, dict]):
+    def __init__(self, root: Path, runs: dict[RunKey, _RunFiles], meta: dict[RunKey, dict],
+                 columns: dict[Path, list[str]] | None = None):
         self.root = root
         self._runs = runs
         self._meta = meta
+        self._columns = columns or {}
+        self._warned: set[tuple[str, str]] = set()
 
     # --- runs -------------------------------------------------------------------------------
     @property
@@ -216,13 +247,55 @@ class Dataset:
         return out
 
     # --- tables -----------------------------------------------------------------------------
+    def columns(self, table: str) -> list[str]:
+        """Columns of ``table`` in the complete runs: those of the contract that every file has,
+        in schema order, then the others that every file has (an engine's own)."""
+        paths = self.files(table)
+        if not paths:
+            return []
+        common = set.intersection(*(set(self._columns.get(p, [])) for p in paths))
+        known = [f.name for f in SCHEMAS[table] if f.name in common]
+        first = self._columns.get(paths[0], [])
+        return known + [c for c in first if c in common and c not in known]
+
+    def missing(self, table: str, wanted: Sequence[str], purpose: str) -> list[str]:
+        """The columns of ``wanted`` that ``table`` lacks (all of them without the table), with
+        one warning per (table, purpose) naming them and what goes without them."""
+        have = set(self.columns(table))
+        lacking = [c for c in wanted if c not in have]
+        if lacking and (table, purpose) not in self._warned:
+            self._warned.add((table, purpose))
+            what = f"no {table} table" if not have else f"the {table} table lacks " + ", ".join(
+                lacking)
+            warnings.warn(f"{self.root}: {what}: {purpose}", stacklevel=2)
+        return lacking
+
     def scan(self, table: str, rpm: float | None = None) -> pl.LazyFrame | None:
+        """A LazyFrame over ``table`` in the complete runs (of one speed if given), with the
+        partition columns rpm and run. Grains are read as they are; in the optional tables the
+        contract's columns are cast to their types and a column some files lack is null there."""
         paths = self.files(table, rpm)
         if not paths:
             return None
-        return pl.scan_parquet(
-            [str(p) for p in paths], hive_partitioning=True, hive_schema=HIVE_SCHEMA
-        )
+        if table in EXACT_TYPES:
+            return pl.scan_parquet(
+                [str(p) for p in paths], hive_partitioning=True, hive_schema=HIVE_SCHEMA
+            )
+        types = dict(pl.DataFrame(pa.table({f.name: pa.array([], f.type)
+                                            for f in SCHEMAS[table]})).schema)
+        frames = []
+        for key in sorted(self._meta):
+            if rpm is not None and key[0] != rpm:
+                continue
+            for p in self._runs[key].files.get(table, []):
+                names = self._columns.get(p, [])
+                lf = pl.scan_parquet(str(p), hive_partitioning=False)
+                frames.append(lf.with_columns(
+                    *(pl.col(c).cast(types[c]) for c in names if c in types),
+                    pl.lit(key[0], pl.Float64).alias("rpm"),
+                    pl.lit(key[1], pl.Int64).alias("run"),
+                ))
+        return pl.concat(frames, how="diagonal_relaxed")
 
     @property
     def grains(self) -> pl.LazyFrame:
@@ -286,14 +359,16 @@ def open_dataset(path: str | Path | Dataset) -> Dataset:
             stacklevel=2,
         )
     meta: dict[RunKey, dict] = {}
+    columns: dict[Path, list[str]] = {}
     for key, rf in sorted(with_grains.items()):
         if not rf.complete:
             continue
         for table, files in rf.files.items():
-            metas = [_read_footer(p, table) for p in files]
-            first = _check_consistent(key, rf.label, metas, files[0])
+            footers = [_read_footer(p, table) for p in files]
+            columns.update((p, names) for p, (_, names) in zip(files, footers, strict=True))
+            first = _check_consistent(key, rf.label, [m for m, _ in footers], files[0])
             if table == "grains":
                 meta[key] = first
     if not meta:
         raise DatasetError(f"{root}: no complete runs (found {len(runs)} run(s), none complete)")
-    return Dataset(root, runs, meta)
+    return Dataset(root, runs, meta, columns)

@@ -80,6 +80,18 @@ SCHEMAS: dict[str, pa.Schema] = {
     "stats": STATS_SCHEMA,
 }
 
+#: Columns of ``grains`` the analysis reads (docs/dataset.md, "Minimal contract"): a grains file
+#: without one of them is refused; the other columns of GRAINS_SCHEMA are optional there, but when
+#: present they must have their type. In ``contacts`` and ``stats`` every column is optional.
+REQUIRED_COLUMNS: dict[str, tuple[str, ...]] = {
+    "grains": ("frame", "radius", "x", "y", "vx", "vy", "sxx", "sxy", "syx", "syy"),
+    "contacts": (),
+    "stats": (),
+}
+#: Tables that must hold exactly the types of SCHEMAS (the compiled field kernel reads them
+#: as they are); in the other tables a column of another numeric type is cast when scanned.
+EXACT_TYPES = ("grains",)
+
 #: Keys every file's ``drumrheo`` metadata must hold (the analysis needs nothing else).
 REQUIRED_METADATA = (
     "schema_version",
