@@ -50,38 +50,78 @@ def _reject_nan(value: Any, path: str) -> None:
             _reject_nan(v, path)
 
 
+def _parse_toml(path: Path) -> dict[str, Any]:
+    import tomllib
+
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise ConfigError(f"config: cannot read {path}: {err.strerror}") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError:
+        # The engine's parser words it in one line with the line, column and excerpt.
+        _core().resolve_config_toml(text)
+        raise ConfigError(f"config: {path} is not valid TOML") from None
+
+
+def _onto_preset(source: Mapping[str, Any]) -> tuple[dict[str, Any], str | None]:
+    """A partial config merged onto the preset it names (``preset = "paper"``), as a dict."""
+    preset = source.get("preset")
+    if isinstance(preset, str) and preset in preset_names():
+        return _merge(json.loads(_core().preset_json(preset)), source), preset
+    return dict(source), None
+
+
+def _missing_hint(source: Mapping[str, Any], used: str | None, where: str) -> str:
+    names = " or ".join(repr(n) for n in preset_names())
+    if used is not None:
+        return f"{where} merged onto preset {used!r}"
+    preset = source.get("preset")
+    if preset is not None:
+        return f"{where}: preset = {preset!r} is not a shipped preset (allowed {names})"
+    return f"{where} names no preset: a partial config needs preset = {names}"
+
+
 def load_config(source: ConfigSource = "quick", **overrides: Any) -> dict[str, Any]:
     """The resolved, validated configuration as a dict.
 
-    ``source`` is a preset name, a path to a TOML file, or a dict (possibly partial when
-    ``preset`` names its base). ``overrides`` are nested sections merged on top, e.g.
-    ``load_config("quick", drum={"rpm": [12.0]})``.
+    ``source`` is a preset name, a path to a TOML file, or a dict; a TOML file or a dict may be
+    partial when ``preset`` names its base (``preset = "paper"`` then ``[drum] rpm = [2.0]``,
+    the form of the ``config.toml`` drumrheo writes): both are merged onto the preset the same
+    way. ``overrides`` are nested sections merged on top, e.g.
+    ``load_config("quick", drum={"rpm": [12.0]})``. A field still missing is a ConfigError that
+    names the preset used (or says that none was).
     """
     core = _core()
     if source is None:
         source = "quick"
+    used: str | None = None
+    given: Mapping[str, Any] = {}
     if isinstance(source, Path) or (isinstance(source, str) and source.endswith(".toml")):
         path = Path(source)
-        try:
-            text = path.read_text()
-        except OSError as err:
-            raise ConfigError(f"config: cannot read {path}: {err.strerror}") from None
-        base = json.loads(core.resolve_config_toml(text))
+        given = _parse_toml(path)
+        base, used = _onto_preset(given)
+        where = f"config {path}"
     elif isinstance(source, str):
         base = json.loads(core.preset_json(source))
+        where = f"preset {source!r}"
     elif isinstance(source, Mapping):
-        preset = source.get("preset")
-        if isinstance(preset, str) and preset in preset_names():
-            base = _merge(json.loads(core.preset_json(preset)), source)
-        else:
-            base = dict(source)
+        given = source
+        base, used = _onto_preset(source)
+        where = "config"
     else:
         raise ConfigError(
             f"config: expected a preset name, a TOML path or a dict, got {type(source).__name__}"
         )
     merged = _merge(base, overrides)
     _reject_nan(merged, "")
-    return dict(json.loads(core.resolve_config_json(json.dumps(merged))))
+    try:
+        return dict(json.loads(core.resolve_config_json(json.dumps(merged))))
+    except ConfigError as err:
+        if "missing" not in str(err):
+            raise
+        raise ConfigError(f"{err} ({_missing_hint(given, used, where)})") from None
 
 
 def config_to_toml(config: Mapping[str, Any]) -> str:
