@@ -80,8 +80,9 @@ def _build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_tls(rep)
 
-    info = sub.add_parser("info", help="summarise a dataset: speeds, runs, frames, sizes")
+    info = sub.add_parser("info", help="a dataset's runs (complete, in flight, missing), sizes")
     info.add_argument("dataset", type=Path)
+    info.add_argument("--json", action="store_true", help="print the info as JSON")
     return parser
 
 
@@ -139,7 +140,13 @@ def _run(args: argparse.Namespace) -> int:
     if args.command == "info":
         from drumrheo.data.info import dataset_info, format_info
 
-        print(format_info(dataset_info(args.dataset)))
+        info = dataset_info(args.dataset)
+        if args.json:
+            import json
+
+            print(json.dumps(info, indent=1))
+        else:
+            print(format_info(info))
         return 0
     raise AssertionError(args.command)
 
