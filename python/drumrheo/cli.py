@@ -10,7 +10,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from drumrheo.errors import DrumrheoError
+from drumrheo.errors import ConfigError, DrumrheoError
 
 
 def _rpm_list(text: str) -> list[float]:
@@ -80,6 +80,24 @@ def _build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_tls(rep)
 
+    imp = sub.add_parser("import", help="another code's output as one run of a dataset")
+    imp.add_argument("format", choices=["lammps"], help="lammps: LAMMPS/LIGGGHTS text dumps")
+    imp.add_argument("source", type=Path, help="the grains dump (dump custom, plain or .gz)")
+    imp.add_argument("dataset", type=Path, help="dataset directory to write into")
+    imp.add_argument("--rpm", type=float, required=True, help="signed drum speed, rpm (CCW +)")
+    imp.add_argument("--run", type=int, default=0, help="run index (default 0)")
+    imp.add_argument("--drum-radius", type=float, required=True, help="drum radius, m")
+    imp.add_argument("--density", type=float, required=True, help="grain density, kg/m^3")
+    imp.add_argument("--mean-diameter", type=float, help="m (default: from the first frame)")
+    imp.add_argument("--gravity", type=float, default=9.81, help="m/s^2, along -y")
+    imp.add_argument("--dt", type=float, help="time step, s (gives the t column)")
+    imp.add_argument("--pairs", type=Path, help="dump local of property/local patom1 patom2 "
+                     "+ pair/local dist fx fy [p1 p2]")
+    imp.add_argument("--stress", help="per-atom stress columns xx,yy,xy (e.g. "
+                     "c_stress[1],c_stress[2],c_stress[4])")
+    imp.add_argument("--wall", help="wall-contact columns fx,fy,cx,cy (e.g. "
+                     "f_wall[2],f_wall[3],f_wall[5],f_wall[6])")
+
     info = sub.add_parser("info", help="a dataset's runs (complete, in flight, missing), sizes")
     info.add_argument("dataset", type=Path)
     info.add_argument("--json", action="store_true", help="print the info as JSON")
@@ -136,6 +154,25 @@ def _run(args: argparse.Namespace) -> int:
             tls_key=args.tls_key,
         )
         print(f"report: {report}")
+        return 0
+    if args.command == "import":
+        from drumrheo.data.importers.lammps import import_lammps
+
+        def names(text: str | None, flag: str, n: int) -> list[str] | None:
+            if text is None:
+                return None
+            parts = [p.strip() for p in text.split(",") if p.strip()]
+            if len(parts) != n:
+                raise ConfigError(f"{flag} = {text!r}: allowed {n} comma-separated column names")
+            return parts
+
+        manifest = import_lammps(
+            args.source, args.dataset, rpm=args.rpm, run=args.run,
+            drum_radius=args.drum_radius, density=args.density,
+            mean_diameter=args.mean_diameter, gravity=args.gravity, dt=args.dt,
+            pairs=args.pairs, stress=names(args.stress, "--stress", 3),
+            wall=names(args.wall, "--wall", 4))
+        print(f"imported into {manifest}")
         return 0
     if args.command == "info":
         from drumrheo.data.info import dataset_info, format_info
