@@ -98,6 +98,15 @@ def _build_parser() -> argparse.ArgumentParser:
     imp.add_argument("--wall", help="wall-contact columns fx,fy,cx,cy (e.g. "
                      "f_wall[2],f_wall[3],f_wall[5],f_wall[6])")
 
+    exp = sub.add_parser("export", help="runs' grains for ParaView (.pvd of .vtu) or OVITO "
+                         "(extended XYZ)")
+    exp.add_argument("dataset", type=Path)
+    exp.add_argument("--vtk", action="store_true", help="a .pvd time series of .vtu frames")
+    exp.add_argument("--xyz", action="store_true", help="an extended-XYZ trajectory")
+    exp.add_argument("--rpm", type=float, help="one speed (default: every speed)")
+    exp.add_argument("--run", type=int, help="one run (default: every complete run)")
+    exp.add_argument("--out", type=Path, help="output directory (default DATASET/views)")
+
     info = sub.add_parser("info", help="a dataset's runs (complete, in flight, missing), sizes")
     info.add_argument("dataset", type=Path)
     info.add_argument("--json", action="store_true", help="print the info as JSON")
@@ -173,6 +182,21 @@ def _run(args: argparse.Namespace) -> int:
             pairs=args.pairs, stress=names(args.stress, "--stress", 3),
             wall=names(args.wall, "--wall", 4))
         print(f"imported into {manifest}")
+        return 0
+    if args.command == "export":
+        if not (args.vtk or args.xyz):
+            raise ConfigError("export: give --vtk, --xyz or both")
+        written = []
+        if args.vtk:
+            from drumrheo.report.vtk import export_vtk
+
+            written += export_vtk(args.dataset, args.out, rpm=args.rpm, run=args.run)
+        if args.xyz:
+            from drumrheo.report.xyz import export_xyz
+
+            written += export_xyz(args.dataset, args.out, rpm=args.rpm, run=args.run)
+        for path in written:
+            print(path)
         return 0
     if args.command == "info":
         from drumrheo.data.info import dataset_info, format_info
