@@ -107,6 +107,20 @@ def _build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--run", type=int, help="one run (default: every complete run)")
     exp.add_argument("--out", type=Path, help="output directory (default DATASET/views)")
 
+    mov = sub.add_parser("movie", help="one run as an animation of the grains in the drum")
+    mov.add_argument("dataset", type=Path)
+    mov.add_argument("--rpm", type=float, help="the speed (needed with several speeds)")
+    mov.add_argument("--run", type=int, help="the run (default: the speed's first)")
+    mov.add_argument("--color", default="speed",
+                     help="speed (drum frame), pressure (per grain) or mu (μ(I) departure of "
+                     "the grain's cell, from `drumrheo analyze`); default speed")
+    mov.add_argument("--out", type=Path, help=".mp4 (needs ffmpeg) or .gif (default "
+                     "DATASET/views/movie-rpm=<rpm>-run=<run>-<color>.mp4, .gif without ffmpeg)")
+    mov.add_argument("--fps", type=int, default=10, help="frames per second (default 10)")
+    mov.add_argument("--frames", type=int, help="only the first FRAMES frames")
+    mov.add_argument("--results", type=Path, help="analysis results for --color mu "
+                     "(default DATASET/results)")
+
     info = sub.add_parser("info", help="a dataset's runs (complete, in flight, missing), sizes")
     info.add_argument("dataset", type=Path)
     info.add_argument("--json", action="store_true", help="print the info as JSON")
@@ -197,6 +211,14 @@ def _run(args: argparse.Namespace) -> int:
             written += export_xyz(args.dataset, args.out, rpm=args.rpm, run=args.run)
         for path in written:
             print(path)
+        return 0
+    if args.command == "movie":
+        from drumrheo.report.movie import make_movie
+
+        if args.frames is not None and args.frames < 1:
+            raise ConfigError(f"--frames {args.frames}: allowed ≥ 1")
+        print(make_movie(args.dataset, args.rpm, args.run, color=args.color, out=args.out,
+                         fps=args.fps, results=args.results, frames=args.frames))
         return 0
     if args.command == "info":
         from drumrheo.data.info import dataset_info, format_info
