@@ -62,7 +62,8 @@ def test_figures_return_figures_and_pngs_at_150_dpi(results: Path) -> None:
 
 def test_report_is_self_contained(results: Path) -> None:
     html = (results / "report.html").read_text()
-    assert html.count("data:image/png;base64,") == 6
+    assert html.count("data:image/png;base64,") == 7  # figures 1–6 and run health
+    assert '<h2>Run health</h2>' in html and 'alt="run_health"' in html
     assert "src=\"http" not in html and "<script" not in html
     assert "μ_s" in html and "rpm 6" in html and "[campaign]" in html
     assert "strain-rate convention <b>study</b>" in html

@@ -92,7 +92,9 @@ def test_lmgc90_reference_analyses(tmp_path: Path, capsys: pytest.CaptureFixture
     """The LMGC90 run of shared/reference (its own stats columns) analyses through the CLI."""
     root = tmp_path / "lmgc"
     shutil.copytree(REFERENCE, root, ignore=shutil.ignore_patterns("results"))
-    assert main(["analyze", str(root), "--out", str(tmp_path / "res")]) == 0
+    # its stats table has no solver columns: their run-health panels go, with one warning
+    with pytest.warns(UserWarning, match="stats table lacks wall_power, sweeps_mean"):
+        assert main(["analyze", str(root), "--out", str(tmp_path / "res")]) == 0
     fits = json.loads((tmp_path / "res" / "fits.json").read_text())
     # LMGC90's own surface_angle_deg column is 19-21° over the turn (its stats/ table)
     assert 15.0 < fits["4"]["surface_angle_deg"] < 25.0

@@ -71,6 +71,8 @@ def _build_parser() -> argparse.ArgumentParser:
 
     fig = sub.add_parser("figures", help="figures 1-6 and report.html from analysis results")
     fig.add_argument("results", type=Path)
+    fig.add_argument("--dataset", type=Path, help="dataset of the run-health figure (default: "
+                     "the one the results were computed from)")
 
     rep = sub.add_parser("reproduce", help="simulate, analyze, figures and report in one go")
     rep.add_argument("--preset", required=True, help="quick or paper")
@@ -160,7 +162,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.command == "figures":
         from drumrheo.report.render import render_figures
 
-        report = render_figures(args.results)
+        report = render_figures(args.results, args.dataset)
         print(f"report: {report}")
         return 0
     if args.command == "reproduce":

@@ -51,17 +51,28 @@ def fit_table(fits: dict[str, Any]) -> str:
     return f"<table>{head}{''.join(rows)}</table>"
 
 
-def write_report(r: Results, figures: list[Path]) -> Path:
+def _embed(p: Path) -> str:
+    data = base64.b64encode(p.read_bytes()).decode()
+    return (f'<figure><img alt="{html.escape(p.stem)}" src="data:image/png;base64,{data}">'
+            f'<figcaption>{html.escape(p.name)}</figcaption></figure>')
+
+
+def health_section(health: Path | None) -> str:
+    """The "Run health" section: the stats figure, or why there is none."""
+    if health is None:
+        return "<p>(no stats table in the dataset: no run-health figure)</p>"
+    return ("<p>From the dataset's stats table, one line per run: kinetic energy, surface "
+            "angle, the drum's torque and power on the grains, NLGS sweeps and unconverged "
+            "steps, largest overlap.</p>" + _embed(health))
+
+
+def write_report(r: Results, figures: list[Path], health: Path | None = None) -> Path:
     summary = r.summary
     info = summary.get("dataset")
     dataset_text = format_info(info) if info else "(no summary.json)"
     meta = dict(r.meta)
     meta.pop("speeds", None)
-    imgs = []
-    for p in figures:
-        data = base64.b64encode(p.read_bytes()).decode()
-        imgs.append(f'<figure><img alt="{html.escape(p.stem)}" src="data:image/png;base64,'
-                    f'{data}"><figcaption>{html.escape(p.name)}</figcaption></figure>')
+    imgs = [_embed(p) for p in figures]
     body = f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>drumrheo report</title>
 <style>
@@ -80,6 +91,8 @@ Intervals are 95 % bootstrap intervals over runs.</p>
 {fit_table(r.fits)}
 <h2>Figures</h2>
 {''.join(imgs)}
+<h2>Run health</h2>
+{health_section(health)}
 <h2>Dataset</h2>
 <pre>{html.escape(dataset_text)}</pre>
 <h2>Analysis metadata</h2>

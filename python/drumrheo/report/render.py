@@ -1,8 +1,10 @@
-"""`drumrheo figures RESULTS`: figures 1–6 as PNG (150 dpi), the tables behind them as CSV, and
-report.html, from what `drumrheo analyze` wrote."""
+"""`drumrheo figures RESULTS`: figures 1–6 as PNG (150 dpi), the tables behind them as CSV, the
+run-health figure from the dataset's stats table, and report.html, from what `drumrheo analyze`
+wrote."""
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import matplotlib
@@ -11,12 +13,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from drumrheo.report.figures import DPI, FIGURES
+from drumrheo.report.health import write_health
 from drumrheo.report.html import write_report
 from drumrheo.report.results import FIGURES_DIR, load_results
 
 
-def render_figures(results_dir: str | Path) -> Path:
-    """Write figures/*.png (150 dpi), the tables behind them, and report.html; return its path."""
+def render_figures(results_dir: str | Path, dataset: str | Path | None = None) -> Path:
+    """Write figures/*.png (150 dpi), the tables behind them, the run-health figure of
+    ``dataset`` (default: the dataset the results were computed from, when it is still there)
+    and report.html; return its path."""
     r = load_results(results_dir)
     out = r.root / FIGURES_DIR
     out.mkdir(exist_ok=True)
@@ -29,4 +34,14 @@ def render_figures(results_dir: str | Path) -> Path:
         paths.append(path)
     r.profiles.write_csv(out / "profiles_x0.csv")
     r.fields.write_csv(out / "fields.csv")
-    return write_report(r, paths)
+    source = dataset if dataset is not None else r.meta.get("source")
+    if dataset is None and not (source is not None and Path(source).is_dir()) and (
+            r.root.parent / "grains").is_dir():
+        source = r.root.parent  # DIR/results of a dataset analysed from another directory
+    health = None
+    if source is not None and Path(source).is_dir():
+        health = write_health(source, out, dpi=DPI)
+    else:
+        warnings.warn(f"{r.root}: dataset {source} not found: report without the run-health "
+                      "figure (drumrheo figures RESULTS --dataset DIR)", stacklevel=2)
+    return write_report(r, paths, health)
