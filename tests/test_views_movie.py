@@ -110,3 +110,10 @@ def test_missing_view_library_says_how_to_install(monkeypatch: pytest.MonkeyPatc
     monkeypatch.setitem(sys.modules, "meshio", None)  # import meshio now raises ImportError
     with pytest.raises(DrumrheoError, match=r"pip install \"drumrheo\[views\]\""):
         require("meshio", "drumrheo export --vtk")
+
+
+@pytest.mark.skipif(not animation.FFMpegWriter.isAvailable(), reason="no ffmpeg on PATH")
+def test_mp4_through_ffmpeg_is_the_default(dataset: Path) -> None:
+    path = mv.make_movie(dataset, frames=2)
+    assert path.suffix == ".mp4" and path.parent == dataset / "views"
+    assert path.read_bytes()[4:8] == b"ftyp"  # an MP4 (ISO base media) file

@@ -152,14 +152,15 @@ class DrumView:
                                         edgecolors="none")
         self.grains.set_clim(norm["vmin"], norm["vmax"])
         self.grains.set_array(np.zeros(0))
-        self.ax.add_patch(Circle((0.0, 0.0), self.drum_radius, facecolor=INSIDE_COLOUR,
-                                 edgecolor="none", zorder=0))
+        self.inside = Circle((0.0, 0.0), self.drum_radius, facecolor=INSIDE_COLOUR,
+                             edgecolor="none", zorder=0)
+        self.ax.add_patch(self.inside)
         self.ax.add_collection(self.grains)
         self.wall = Circle((0.0, 0.0), self.drum_radius, fill=False, lw=3.0,
                            edgecolor=DRUM_COLOUR, zorder=3)
         self.ax.add_patch(self.wall)
-        bar_ax = self.fig.add_axes((SIDE / (SIDE + BAR) + 0.01, 0.1, 0.03, 0.8))
-        self.fig.colorbar(self.grains, cax=bar_ax, label=LABELS[color])
+        self.bar_ax = self.fig.add_axes((SIDE / (SIDE + BAR) + 0.01, 0.1, 0.03, 0.8))
+        self.fig.colorbar(self.grains, cax=self.bar_ax, label=LABELS[color])
         self.title = self.ax.text(0.01, 0.99, "", transform=self.ax.transAxes, va="top",
                                   fontsize=9)
 
@@ -182,8 +183,22 @@ class DrumView:
         self.title.set_text(f"{run_label(self.rpm, self.run)}   frame {snap.frame}   "
                             f"t = {snap.t:.3f} s")
 
+    def freeze_background(self) -> None:
+        """Draw the static parts (the drum's inside, the colour bar) once and keep them as one
+        figure image under the grains: a redraw then costs the grains, wall and title only
+        (the colour bar's text is most of a full draw), whatever writer grabs the frames."""
+        self.grains.set_visible(False)
+        self.title.set_visible(False)
+        self.fig.canvas.draw()
+        background = np.asarray(self.fig.canvas.buffer_rgba()).copy()  # type: ignore[attr-defined]
+        for artist in (self.inside, self.bar_ax, self.ax.patch, self.fig.patch):
+            artist.set_visible(False)
+        self.fig.figimage(background, xo=0, yo=0, origin="upper", zorder=-1)
+        self.grains.set_visible(True)
+        self.title.set_visible(True)
+
     def start_blitting(self) -> None:
-        """Draw the static parts (colour bar, wall) once; `pixels` then redraws the rest."""
+        """Keep the drawn figure without grains and title; `pixels` draws them over it."""
         self.grains.set_visible(False)
         self.title.set_visible(False)
         self.fig.canvas.draw()
@@ -192,8 +207,8 @@ class DrumView:
         self.title.set_visible(True)
 
     def pixels(self, snap: Snapshot) -> np.ndarray:
-        """The RGB image (H × W × 3) of one frame: the background with this frame's grains,
-        wall and title drawn over it (what a full redraw gives, at a fraction of its cost)."""
+        """The RGB image (H × W × 3) of one frame, blitted: the kept background with this
+        frame's grains, wall and title drawn over it (what a full redraw gives, faster)."""
         self.draw(snap)
         canvas = self.fig.canvas
         canvas.restore_region(self._background)  # type: ignore[attr-defined]
@@ -242,8 +257,10 @@ def make_movie(dataset: str | Path | Dataset, rpm: float | None = None, run: int
     try:
         path = movie_path(view.ds.root, out, view.rpm, view.run, color)
         if path.suffix.lower() == ".mp4":
-            writer = animation.FFMpegWriter(fps=fps, codec="libx264",
-                                            extra_args=["-pix_fmt", "yuv420p"])
+            writer = animation.FFMpegWriter(
+                fps=fps, codec="libx264",
+                extra_args=["-pix_fmt", "yuv420p", "-preset", "veryfast"])
+            view.freeze_background()
             with writer.saving(view.fig, str(path), DPI):
                 for snap in view.snapshots(frames):
                     view.draw(snap)
@@ -256,7 +273,7 @@ def make_movie(dataset: str | Path | Dataset, rpm: float | None = None, run: int
 
 
 def _write_gif(view: DrumView, path: Path, fps: int, frames: int | None) -> None:
-    """The gif through Pillow: frames blitted, mapped onto the first frame's 256-colour palette
+    """The gif through Pillow: frames mapped onto the first frame's 256-colour palette
     (every frame has the colour bar, so that palette holds the whole colour map), written at
     the end (8 bits a pixel in memory until then)."""
     view.start_blitting()
