@@ -1,0 +1,78 @@
+//! The blocked sweep on AVX2: four contact updates at once, one per lane of [`F64x4`], through
+//! the same [`update`] as the scalar sweep, so the result is bit-identical to the scalar sweep
+//! of the same contact order on any machine.
+
+use super::blocks::{AlignedBody, ContactBlock, LANES};
+use super::criteria::Sums;
+use super::lanes::F64x4;
+use super::update::{update, BodyLanes, ContactLanes};
+
+/// # Safety
+/// The CPU must support AVX2, and every body index of `blocks` must be below `bodies.len()`
+/// ([`super::Workspace::pack`] checks it).
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn sweep<const CHECK: bool>(
+    blocks: &mut [ContactBlock],
+    bodies: &mut [AlignedBody],
+    relaxation: f64,
+) -> Sums {
+    let base = bodies.as_mut_ptr();
+    let mut sums = Sums::default();
+    for b in blocks.iter_mut() {
+        // Raw pointers: the lanes' bodies are distinct movable grains or the read-only walls
+        // and sink, so four `&mut` into `bodies` cannot be formed safely, but no write aliases
+        // a read of another lane.
+        let pi = b.i.map(|k| unsafe { base.add(k as usize) });
+        let pj = b.j.map(|k| unsafe { base.add(k as usize) });
+        let mut bi = gather(pi.map(|p| unsafe { &(*p).0 }));
+        let mut bj = gather(pj.map(|p| unsafe { &(*p).0 }));
+        let (r_n, r_t) =
+            update::<F64x4, CHECK>(&contact_lanes(b), &mut bi, &mut bj, relaxation, &mut sums);
+        r_n.store(&mut b.r_n);
+        r_t.store(&mut b.r_t);
+        // Walls and the sink, which lanes may share, come out unchanged: the store order does
+        // not matter.
+        let (new_i, new_j) = (scatter(bi), scatter(bj));
+        for k in 0..LANES {
+            unsafe { new_i[k].store(&mut (*pi[k]).0) };
+        }
+        for k in 0..LANES {
+            unsafe { new_j[k].store(&mut (*pj[k]).0) };
+        }
+    }
+    sums
+}
+
+/// Four body records → the (vx, vy, ω, pad) lanes of four contacts.
+#[inline(always)]
+fn gather(records: [&[f64; 4]; LANES]) -> BodyLanes<F64x4> {
+    let [vx, vy, omega, pad] = F64x4::transpose(records.map(F64x4::load));
+    BodyLanes { vx, vy, omega, pad }
+}
+
+/// The lanes of four contacts' bodies → four body records.
+#[inline(always)]
+fn scatter(b: BodyLanes<F64x4>) -> [F64x4; LANES] {
+    F64x4::transpose([b.vx, b.vy, b.omega, b.pad])
+}
+
+#[inline(always)]
+fn contact_lanes(b: &ContactBlock) -> ContactLanes<F64x4> {
+    ContactLanes {
+        nx: F64x4::load(&b.nx),
+        ny: F64x4::load(&b.ny),
+        ri: F64x4::load(&b.ri),
+        rj: F64x4::load(&b.rj),
+        mi: F64x4::load(&b.mi),
+        mj: F64x4::load(&b.mj),
+        ai: F64x4::load(&b.ai),
+        aj: F64x4::load(&b.aj),
+        w_nn: F64x4::load(&b.w_nn),
+        inv_w_nn: F64x4::load(&b.inv_w_nn),
+        mu: F64x4::load(&b.mu),
+        u_const_n: F64x4::load(&b.u_const_n),
+        u_const_t: F64x4::load(&b.u_const_t),
+        r_n: F64x4::load(&b.r_n),
+        r_t: F64x4::load(&b.r_t),
+    }
+}

@@ -1,0 +1,139 @@
+//! Blocking for the 4-lane sweep: contacts, in solver order, dealt into blocks of four that
+//! share no movable body (docs/physics.md §2.5), stored structure-of-arrays so a field of a
+//! block is one aligned 256-bit load.
+
+use super::{BodyVel, SolverContact};
+
+/// Contacts per block: one 256-bit vector of f64.
+pub(super) const LANES: usize = 4;
+
+/// Body velocity record as the blocked sweep stores it: aligned so a body is one aligned
+/// 256-bit load and store.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[repr(C, align(32))]
+pub(super) struct AlignedBody(pub(super) [f64; 4]);
+
+/// Four contacts in structure-of-arrays form, one lane each. Lanes of one block never share a
+/// movable body, so updating them together is exactly updating them one after the other.
+/// Unused lanes point at a sink body of zero velocity and have all fields zero: their update
+/// computes zero impulse and adds +0 to the sink, which leaves every bit unchanged.
+#[derive(Clone, Copy, Debug, Default)]
+#[repr(C, align(64))]
+pub(super) struct ContactBlock {
+    pub(super) i: [u32; LANES],
+    pub(super) j: [u32; LANES],
+    pub(super) nx: [f64; LANES],
+    pub(super) ny: [f64; LANES],
+    pub(super) ri: [f64; LANES],
+    pub(super) rj: [f64; LANES],
+    pub(super) mi: [f64; LANES],
+    pub(super) mj: [f64; LANES],
+    pub(super) ai: [f64; LANES],
+    pub(super) aj: [f64; LANES],
+    pub(super) w_nn: [f64; LANES],
+    pub(super) inv_w_nn: [f64; LANES],
+    pub(super) mu: [f64; LANES],
+    pub(super) u_const_n: [f64; LANES],
+    pub(super) u_const_t: [f64; LANES],
+    pub(super) r_n: [f64; LANES],
+    pub(super) r_t: [f64; LANES],
+}
+
+impl ContactBlock {
+    fn empty(sink: u32) -> Self {
+        Self {
+            i: [sink; LANES],
+            j: [sink; LANES],
+            ..Default::default()
+        }
+    }
+
+    fn set_lane(&mut self, k: usize, c: &SolverContact) {
+        self.i[k] = c.i;
+        self.j[k] = c.j;
+        self.nx[k] = c.nx;
+        self.ny[k] = c.ny;
+        self.ri[k] = c.ri;
+        self.rj[k] = c.rj;
+        self.mi[k] = c.mi;
+        self.mj[k] = c.mj;
+        self.ai[k] = c.ai;
+        self.aj[k] = c.aj;
+        self.w_nn[k] = c.w_nn;
+        self.inv_w_nn[k] = c.inv_w_nn;
+        self.mu[k] = c.mu;
+        self.u_const_n[k] = c.u_const_n;
+        self.u_const_t[k] = c.u_const_t;
+        self.r_n[k] = c.r_n;
+        self.r_t[k] = c.r_t;
+    }
+}
+
+/// Reused buffers of the blocked solver, so a step allocates nothing once sizes settle.
+#[derive(Debug, Default, Clone)]
+pub struct Workspace {
+    pub(super) blocks: Vec<ContactBlock>,
+    pub(super) lanes_used: Vec<u8>,
+    pub(super) bodies: Vec<AlignedBody>,
+}
+
+impl Workspace {
+    /// Deals `contacts` into blocks in their given order: a contact that shares a movable body
+    /// with the open block closes it. Bodies of zero inverse mass and inertia (the walls) are
+    /// never written by an update (it adds ±0 to +0), so they may appear in many lanes.
+    pub(super) fn pack(&mut self, contacts: &[SolverContact], bodies: &[BodyVel]) {
+        let sink = bodies.len() as u32;
+        self.blocks.clear();
+        self.lanes_used.clear();
+        let mut open = ContactBlock::empty(sink);
+        let mut used = 0usize;
+        let mut movable = [u32::MAX; 2 * LANES];
+        let mut n_movable = 0usize;
+        for c in contacts {
+            assert!(
+                (c.i as usize) < bodies.len() && (c.j as usize) < bodies.len(),
+                "contact bodies out of range"
+            );
+            let moves_i = c.mi != 0.0 || c.ai != 0.0;
+            let moves_j = c.mj != 0.0 || c.aj != 0.0;
+            let set = &movable[..n_movable];
+            let clash = (moves_i && set.contains(&c.i)) || (moves_j && set.contains(&c.j));
+            if used == LANES || clash {
+                self.blocks.push(open);
+                self.lanes_used.push(used as u8);
+                open = ContactBlock::empty(sink);
+                used = 0;
+                n_movable = 0;
+            }
+            open.set_lane(used, c);
+            used += 1;
+            for (moves, b) in [(moves_i, c.i), (moves_j, c.j)] {
+                if moves {
+                    movable[n_movable] = b;
+                    n_movable += 1;
+                }
+            }
+        }
+        if used > 0 {
+            self.blocks.push(open);
+            self.lanes_used.push(used as u8);
+        }
+        self.bodies.clear();
+        self.bodies.extend(bodies.iter().map(|&b| AlignedBody(b)));
+        self.bodies.push(AlignedBody::default());
+    }
+
+    pub(super) fn unpack(&self, contacts: &mut [SolverContact], bodies: &mut [BodyVel]) {
+        let mut k = 0;
+        for (block, &used) in self.blocks.iter().zip(&self.lanes_used) {
+            for lane in 0..used as usize {
+                contacts[k].r_n = block.r_n[lane];
+                contacts[k].r_t = block.r_t[lane];
+                k += 1;
+            }
+        }
+        for (b, a) in bodies.iter_mut().zip(&self.bodies) {
+            *b = a.0;
+        }
+    }
+}

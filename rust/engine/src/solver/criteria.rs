@@ -1,0 +1,108 @@
+//! Convergence: the `Quad` criteria of LMGC90 (docs/physics.md §2.6) and the sweep loop that
+//! checks them every `check_every` sweeps.
+
+use super::lanes::Lane;
+use super::{SolveReport, SolverSettings};
+
+/// The `Quad` criteria of the last check.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Criteria {
+    pub mean_dv_or: f64,
+    pub quad_dv: f64,
+    pub quad_dvr: f64,
+}
+
+impl Criteria {
+    pub fn converged(&self) -> bool {
+        self.mean_dv_or.abs() < 1.0 && self.quad_dv < 1.0 && self.quad_dvr < 1.0
+    }
+}
+
+/// Sums over the contacts of one checking sweep.
+#[derive(Default, Clone, Copy)]
+pub(super) struct Sums {
+    wr2: f64,
+    wrr: f64,
+    du2: f64,
+    du2r2: f64,
+    rdu: f64,
+}
+
+impl Sums {
+    /// Adds one update's terms lane by lane: lanes are consecutive contacts, so the sums are
+    /// those of the scalar sweep, bit for bit, whatever the lane width.
+    #[inline(always)]
+    pub(super) fn add_in_contact_order<L: Lane>(
+        &mut self,
+        wr2: L,
+        wrr: L,
+        du2: L,
+        du2r2: L,
+        rdu: L,
+    ) {
+        let (wr2, wrr, du2) = (wr2.to_array(), wrr.to_array(), du2.to_array());
+        let (du2r2, rdu) = (du2r2.to_array(), rdu.to_array());
+        let lanes = wr2.as_ref().len();
+        for k in 0..lanes {
+            self.wr2 += wr2.as_ref()[k];
+            self.wrr += wrr.as_ref()[k];
+            self.du2 += du2.as_ref()[k];
+            self.du2r2 += du2r2.as_ref()[k];
+            self.rdu += rdu.as_ref()[k];
+        }
+    }
+}
+
+fn criteria(s: &Sums, n: usize, tol: f64) -> Criteria {
+    let n = n as f64;
+    if s.wrr <= 0.0 {
+        // No impulse anywhere: converged iff nothing moved in the last sweep.
+        let v = if s.du2 == 0.0 { 0.0 } else { f64::INFINITY };
+        return Criteria {
+            mean_dv_or: v,
+            quad_dv: v,
+            quad_dvr: v,
+        };
+    }
+    let quad_wr = (s.wr2 / n).sqrt();
+    let mean_wrr = s.wrr / n;
+    Criteria {
+        mean_dv_or: s.rdu / (s.wrr * tol),
+        quad_dv: (s.du2 / n).sqrt() / (quad_wr * tol),
+        quad_dvr: (s.du2r2 / n).sqrt() / (mean_wrr * tol),
+    }
+}
+
+/// Sweeps `n` contacts until the `Quad` criterion holds at a check or `max_checks` checks pass;
+/// `sweep(true)` is a checking sweep and returns its sums.
+pub(super) fn iterate(
+    n: usize,
+    settings: &SolverSettings,
+    mut sweep: impl FnMut(bool) -> Sums,
+) -> SolveReport {
+    let every = settings.check_every.max(1);
+    let mut sweeps = 0u32;
+    let mut last = Criteria::default();
+    for _ in 0..settings.max_checks {
+        for k in 1..=every {
+            sweeps += 1;
+            if k == every {
+                last = criteria(&sweep(true), n, settings.tol);
+            } else {
+                sweep(false);
+            }
+        }
+        if last.converged() {
+            return SolveReport {
+                sweeps,
+                converged: true,
+                criteria: last,
+            };
+        }
+    }
+    SolveReport {
+        sweeps,
+        converged: false,
+        criteria: last,
+    }
+}

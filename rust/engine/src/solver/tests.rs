@@ -1,0 +1,256 @@
+use super::blocks::LANES;
+use super::scalar::sweep;
+use super::*;
+
+/// Ũ of every contact at the current body velocities.
+fn local_velocities(contacts: &[SolverContact], bodies: &[BodyVel], out: &mut Vec<[f64; 2]>) {
+    out.clear();
+    out.extend(contacts.iter().map(|c| {
+        let (bi, bj) = (bodies[c.i as usize], bodies[c.j as usize]);
+        let (dvx, dvy) = (bi[0] - bj[0], bi[1] - bj[1]);
+        [
+            dvx * c.nx + dvy * c.ny + c.u_const_n,
+            -dvx * c.ny + dvy * c.nx - c.ri * bi[2] - c.rj * bj[2] + c.u_const_t,
+        ]
+    }));
+}
+
+fn pile() -> (Vec<SolverContact>, Vec<BodyVel>) {
+    // A column of 20 disks on the wall body (slot 20), all falling at 0.1 m/s, with some
+    // sideways motion and spin so friction is exercised.
+    let n = 20;
+    let m_inv = 1.0 / 0.02;
+    let r = 1.5e-3;
+    let mut bodies: Vec<BodyVel> = (0..n)
+        .map(|k| {
+            [
+                0.01 * (k as f64 % 3.0 - 1.0),
+                -0.1,
+                5.0 * (k % 2) as f64,
+                0.0,
+            ]
+        })
+        .collect();
+    bodies.push([0.0; 4]);
+    let mut contacts = Vec::new();
+    let a = r * 2.0 * m_inv / (r * r);
+    contacts.push(SolverContact {
+        i: 0,
+        j: n as u32,
+        nx: 0.0,
+        ny: 1.0,
+        ri: r,
+        rj: 0.0,
+        mi: m_inv,
+        mj: 0.0,
+        ai: a,
+        aj: 0.0,
+        w_nn: m_inv,
+        inv_w_nn: 1.0 / m_inv,
+        mu: 0.95,
+        u_const_n: -0.046,
+        u_const_t: 0.0,
+        ..Default::default()
+    });
+    for k in 1..n as u32 {
+        let nn = [0.1f64.sin(), 0.1f64.cos()];
+        contacts.push(SolverContact {
+            i: k,
+            j: k - 1,
+            nx: nn[0],
+            ny: nn[1],
+            ri: r,
+            rj: r,
+            mi: m_inv,
+            mj: m_inv,
+            ai: a,
+            aj: a,
+            w_nn: 2.0 * m_inv,
+            inv_w_nn: 0.5 / m_inv,
+            mu: 0.4,
+            ..Default::default()
+        });
+    }
+    (contacts, bodies)
+}
+
+/// The lane-generic scalar sweep against the update spelled out from docs/physics.md: they call
+/// the same law and do the same arithmetic, so they agree bit for bit.
+#[test]
+fn scalar_sweep_is_bit_identical_to_reference_sweep() {
+    let beds = [pile(), random_bed(300, 700, 4), random_bed(40, 200, 5)];
+    for ((contacts, bodies), relaxation) in beds.into_iter().zip([1.0, 1.0, 0.7]) {
+        let (mut c1, mut b1) = (contacts.clone(), bodies.clone());
+        let (mut c2, mut b2) = (contacts, bodies);
+        for k in 0..50 {
+            if k % 2 == 0 {
+                sweep::<false>(&mut c1, &mut b1, relaxation);
+            } else {
+                sweep::<true>(&mut c1, &mut b1, relaxation);
+            }
+            reference_sweep(&mut c2, &mut b2, relaxation);
+        }
+        assert_bit_identical(&c1, &b1, &c2, &b2);
+    }
+}
+
+fn assert_bit_identical(
+    c1: &[SolverContact],
+    b1: &[BodyVel],
+    c2: &[SolverContact],
+    b2: &[BodyVel],
+) {
+    for (k, (x, y)) in c1.iter().zip(c2).enumerate() {
+        assert_eq!(x.r_n.to_bits(), y.r_n.to_bits(), "contact {k}");
+        assert_eq!(x.r_t.to_bits(), y.r_t.to_bits(), "contact {k}");
+    }
+    for (k, (x, y)) in b1.iter().zip(b2).enumerate() {
+        assert_eq!(x.map(f64::to_bits), y.map(f64::to_bits), "body {k}");
+    }
+}
+
+/// A random bed: `n` grains, contacts between random pairs (so consecutive ones often share
+/// a body), a third of them against the wall body, closing and opening, sticking and sliding.
+fn random_bed(n: usize, n_contacts: usize, seed: u64) -> (Vec<SolverContact>, Vec<BodyVel>) {
+    let mut state = seed;
+    let mut uniform = move || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let wall = n as u32;
+    let mut bodies: Vec<BodyVel> = (0..n)
+        .map(|_| {
+            [
+                uniform() - 0.5,
+                uniform() - 0.5,
+                10.0 * (uniform() - 0.5),
+                0.0,
+            ]
+        })
+        .collect();
+    bodies.push([0.0; 4]);
+    let (m_inv, r) = (50.0, 1.5e-3);
+    let a = 2.0 * m_inv / r;
+    let contacts = (0..n_contacts)
+        .map(|_| {
+            let i = (uniform() * n as f64) as u32;
+            let against_wall = uniform() < 0.3;
+            let j = if against_wall {
+                wall
+            } else {
+                (i + 1 + (uniform() * (n - 1) as f64) as u32) % n as u32
+            };
+            let angle = std::f64::consts::TAU * uniform();
+            let (mj, aj, rj) = if against_wall {
+                (0.0, 0.0, 0.0)
+            } else {
+                (m_inv, a, r)
+            };
+            let w_nn = m_inv + mj;
+            SolverContact {
+                i,
+                j,
+                nx: angle.cos(),
+                ny: angle.sin(),
+                ri: r,
+                rj,
+                mi: m_inv,
+                mj,
+                ai: a,
+                aj,
+                w_nn,
+                inv_w_nn: 1.0 / w_nn,
+                mu: 0.1 + 0.8 * uniform(),
+                u_const_n: 0.2 * (uniform() - 0.7),
+                u_const_t: 0.1 * (uniform() - 0.5),
+                r_n: 1e-3 * uniform(),
+                r_t: 1e-4 * (uniform() - 0.5),
+            }
+        })
+        .collect();
+    (contacts, bodies)
+}
+
+#[test]
+fn blocked_solve_is_bit_identical_to_scalar_solve() {
+    for (seed, relaxation) in [(1, 1.0), (2, 1.0), (3, 0.7)] {
+        let (mut c1, mut b1) = random_bed(300, 700, seed);
+        let (mut c2, mut b2) = (c1.clone(), b1.clone());
+        let settings = SolverSettings {
+            tol: 1e-7,
+            check_every: 3,
+            max_checks: 40,
+            relaxation,
+        };
+        let mut workspace = Workspace::default();
+        let blocked = solve(&mut c1, &mut b1, &settings, &mut workspace);
+        let scalar = solve_scalar(&mut c2, &mut b2, &settings);
+        assert!(blocked.sweeps > 3, "{blocked:?}");
+        assert_eq!(blocked.sweeps, scalar.sweeps);
+        for (x, y) in [
+            (blocked.criteria.mean_dv_or, scalar.criteria.mean_dv_or),
+            (blocked.criteria.quad_dv, scalar.criteria.quad_dv),
+            (blocked.criteria.quad_dvr, scalar.criteria.quad_dvr),
+        ] {
+            assert_eq!(x.to_bits(), y.to_bits());
+        }
+        assert_bit_identical(&c1, &b1, &c2, &b2);
+    }
+}
+
+#[test]
+fn blocks_keep_contact_order_and_never_share_a_grain() {
+    let (contacts, bodies) = random_bed(40, 200, 7);
+    let mut workspace = Workspace::default();
+    workspace.pack(&contacts, &bodies);
+    let wall = 40;
+    let mut k = 0;
+    for (block, &used) in workspace.blocks.iter().zip(&workspace.lanes_used) {
+        let mut seen = Vec::new();
+        for lane in 0..used as usize {
+            assert_eq!(
+                (block.i[lane], block.j[lane]),
+                (contacts[k].i, contacts[k].j)
+            );
+            for b in [block.i[lane], block.j[lane]] {
+                assert!(
+                    b == wall || !seen.contains(&b),
+                    "grain {b} twice in a block"
+                );
+                seen.push(b);
+            }
+            k += 1;
+        }
+        for lane in used as usize..LANES {
+            assert_eq!((block.i[lane], block.j[lane]), (41, 41));
+            assert_eq!(block.w_nn[lane], 0.0);
+        }
+    }
+    assert_eq!(k, contacts.len());
+    // Random pairs over 40 grains clash often: the test did exercise closing a block early.
+    assert!(workspace.blocks.len() > contacts.len() / LANES);
+}
+
+#[test]
+fn converged_solution_satisfies_signorini_and_coulomb() {
+    let (mut c, mut b) = pile();
+    let settings = SolverSettings {
+        tol: 1e-8,
+        check_every: 5,
+        max_checks: 2000,
+        relaxation: 1.0,
+    };
+    let report = solve(&mut c, &mut b, &settings, &mut Workspace::default());
+    assert!(report.converged, "{report:?}");
+    let mut u = Vec::new();
+    local_velocities(&c, &b, &mut u);
+    for (k, ct) in c.iter().enumerate() {
+        assert!(ct.r_n >= 0.0);
+        assert!(ct.r_t.abs() <= ct.mu * ct.r_n * (1.0 + 1e-12));
+        // Complementarity Ũ_n R_n = 0, Ũ_n >= 0 (to the solver tolerance).
+        assert!(u[k][0] > -1e-6, "contact {k}: {:?}", u[k]);
+        assert!((u[k][0] * ct.r_n).abs() < 1e-9);
+    }
+}
