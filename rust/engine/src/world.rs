@@ -55,6 +55,17 @@ impl EngineParams {
     }
 }
 
+/// Which NLGS sweep [`World::step`] runs. Both give the same bits (docs/physics.md §2.5); the
+/// choice exists so tests can pin that on whole runs.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum SolverPath {
+    /// The blocked 4-lane sweep where the CPU has AVX2, else the scalar one.
+    #[default]
+    Fastest,
+    /// The scalar sweep, one contact at a time.
+    Scalar,
+}
+
 /// Why a run stopped: always names the step and the grain or contact at fault.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("step {step}: {message}")]
@@ -144,6 +155,7 @@ pub struct World {
     pub(crate) contacts: ContactSet,
     solver_contacts: Vec<SolverContact>,
     solver_workspace: solver::Workspace,
+    solver_path: SolverPath,
     bodies: Vec<BodyVel>,
     grid: CellGrid,
     pairs: Vec<(u32, u32)>,
@@ -181,6 +193,7 @@ impl World {
             contacts: ContactSet::default(),
             solver_contacts: Vec::new(),
             solver_workspace: solver::Workspace::default(),
+            solver_path: SolverPath::default(),
             bodies: Vec::new(),
             grid: CellGrid::default(),
             pairs: Vec::new(),
@@ -208,6 +221,10 @@ impl World {
         if let Some(d) = self.drum.as_mut() {
             d.omega = omega;
         }
+    }
+
+    pub fn set_solver_path(&mut self, path: SolverPath) {
+        self.solver_path = path;
     }
 
     pub fn step_count(&self) -> u64 {
@@ -253,12 +270,18 @@ impl World {
         self.prepare_contacts();
         self.warm_start();
         let t2 = Instant::now();
-        let report = solver::solve(
-            &mut self.solver_contacts,
-            &mut self.bodies,
-            &self.params.solver_settings(),
-            &mut self.solver_workspace,
-        );
+        let settings = self.params.solver_settings();
+        let report = match self.solver_path {
+            SolverPath::Fastest => solver::solve(
+                &mut self.solver_contacts,
+                &mut self.bodies,
+                &settings,
+                &mut self.solver_workspace,
+            ),
+            SolverPath::Scalar => {
+                solver::solve_scalar(&mut self.solver_contacts, &mut self.bodies, &settings)
+            }
+        };
         let t3 = Instant::now();
         self.update_velocities();
         self.integrate_positions();
