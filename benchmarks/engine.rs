@@ -1,10 +1,10 @@
 //! Engine benchmark: the paper drum after settling, at 6 rpm, at LMGC90-comparable settings
 //! (dt = 1e-3 s, Quad tol 1e-4, check every 10, up to 1000 sweeps) and at the paper preset.
 //!
-//! `cargo bench --bench engine [-- quick|paper|lmgc] [--seconds S] [--spinup S]`
+//! `cargo bench --bench engine [-- quick|quickp|lmgc|paper] [--seconds S | --steps N] [--spinup S]`
 //! Prints wall seconds per simulated second, sweeps per step, active contacts, ns per
 //! active-contact update, overlaps (mean / p99 / max, % of d), peak RSS, and ratios against
-//! the LMGC90 figures measured on this machine (PHYSICS.md §7). The settled and spun-up state
+//! the LMGC90 figures measured on this machine (docs/physics.md §7). The settled and spun-up state
 //! is cached under benchmarks/out/ so repeated runs skip the set-up.
 
 use std::path::PathBuf;
@@ -94,6 +94,13 @@ fn main() {
         .skip(1)
         .filter(|a| a != "--bench")
         .collect();
+    if args.iter().any(|a| a == "--help" || a == "-h") {
+        println!(
+            "cargo bench --bench engine -- [quick|quickp|lmgc|paper]... \
+             [--seconds S (0.5) | --steps N] [--spinup S (1)]"
+        );
+        return;
+    }
     let value = |flag: &str, default: f64| {
         args.iter()
             .position(|a| a == flag)
@@ -118,7 +125,11 @@ fn main() {
     for mode in modes {
         let config = config_for(mode);
         let mut w = prepared(mode, &config, spinup);
-        let steps = (seconds / config.solver.dt).round() as u64;
+        let steps = match value("--steps", 0.0) {
+            n if n > 0.0 => n as u64,
+            _ => (seconds / config.solver.dt).round() as u64,
+        };
+        let seconds = steps as f64 * config.solver.dt;
         let (mut sweeps, mut active, mut updates, mut unconverged) = (0u64, 0u64, 0f64, 0u64);
         let mut overlaps: Vec<f64> = Vec::new();
         let solve_before = w.stage_times().solve;

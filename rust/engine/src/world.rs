@@ -1,4 +1,4 @@
-//! `World`: the grains, the walls and the Moreau–Jean θ-step (PHYSICS.md §2.1).
+//! `World`: the grains, the walls and the Moreau–Jean θ-step (docs/physics.md §2.1).
 //!
 //! `World::step` reads like the specification, one stage per call, in order:
 //! keep v_k → free velocities → predicted configuration q̃ → detection at q̃ → local frames,
@@ -351,11 +351,9 @@ impl World {
     /// that share no grain, so blocks fill up, and with 16 streams block b + 1 comes from other
     /// streams than block b: the CPU overlaps them instead of waiting for the previous block's
     /// velocity writes. Each stream keeps the bottom-up spatial order. The order depends on the
-    /// scene only (not on threads). Measured on the flowing paper drum (LMGC90 settings, the
-    /// blocked AVX2 sweep, alternating runs on a loaded machine): 6.8 ns per contact update with
-    /// 4 streams, 5.4 with 8, 4.3 with 16, no better with 32 or 64; sweeps per step unchanged
-    /// (971 / 975 / 969 / 984 / 962 over the same 100 steps), and the quick drum's surface
-    /// statistics the same with 4 or 16 (seeds 7–12: mean angle 25.2–29.1° vs 26.7–28.9°).
+    /// scene only (not on threads). 16 streams because fewer were measurably slower per
+    /// contact update and more were no faster, with the sweeps per step and the surface
+    /// statistics unchanged (measured: see benchmarks/README.md, "Sweep order").
     fn interleave_pairs(&mut self) {
         const SWEEP_STREAMS: usize = 16;
         let n = self.pairs.len();
@@ -379,7 +377,7 @@ impl World {
     }
 
     /// Local frames, gaps, Delassus diagonals and constant velocity terms of the active
-    /// contacts; wall contacts first (PHYSICS.md §2.5), then grain pairs in sweep order.
+    /// contacts; wall contacts first (docs/physics.md §2.5), then grain pairs in sweep order.
     fn prepare_contacts(&mut self) {
         let n = self.grains.len();
         let wall_body = n as u32;
