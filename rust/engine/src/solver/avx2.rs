@@ -19,9 +19,9 @@ pub(super) unsafe fn sweep<const CHECK: bool>(
     let base = bodies.as_mut_ptr();
     let mut sums = Sums::default();
     for b in blocks.iter_mut() {
-        // Raw pointers: the lanes' bodies are distinct movable grains or the read-only walls
-        // and sink, so four `&mut` into `bodies` cannot be formed safely, but no write aliases
-        // a read of another lane.
+        // Raw pointers: a wall or the sink may sit in several lanes, so the lanes' bodies
+        // cannot all be borrowed `&mut` at once; the movable ones are distinct (`pack`), so no
+        // lane's write changes what another lane read.
         let pi = b.i.map(|k| unsafe { base.add(k as usize) });
         let pj = b.j.map(|k| unsafe { base.add(k as usize) });
         let mut bi = gather(pi.map(|p| unsafe { &(*p).0 }));
@@ -46,7 +46,15 @@ pub(super) unsafe fn sweep<const CHECK: bool>(
 /// Four body records → the (vx, vy, ω, pad) lanes of four contacts.
 #[inline(always)]
 fn gather(records: [&[f64; 4]; LANES]) -> BodyLanes<F64x4> {
-    let [vx, vy, omega, pad] = F64x4::transpose(records.map(F64x4::load));
+    // Spelled out rather than `records.map(..)`: `array::map` is compiled without AVX2, and the
+    // loads must inline into the sweep.
+    let [r0, r1, r2, r3] = records;
+    let [vx, vy, omega, pad] = F64x4::transpose([
+        F64x4::load(r0),
+        F64x4::load(r1),
+        F64x4::load(r2),
+        F64x4::load(r3),
+    ]);
     BodyLanes { vx, vy, omega, pad }
 }
 
