@@ -29,6 +29,8 @@ pub(super) trait Lane:
     fn gt(self, other: Self) -> Self::Mask;
     /// `if_true` where `mask` holds, else `if_false`.
     fn select(mask: Self::Mask, if_true: Self, if_false: Self) -> Self;
+    /// `self` where `mask` holds, else +0 (one AND in a register, cheaper than a blend).
+    fn masked(self, mask: Self::Mask) -> Self;
     fn to_array(self) -> Self::Array;
 }
 
@@ -62,6 +64,14 @@ impl Lane for f64 {
             if_true
         } else {
             if_false
+        }
+    }
+    #[inline(always)]
+    fn masked(self, mask: bool) -> Self {
+        if mask {
+            self
+        } else {
+            0.0
         }
     }
     #[inline(always)]
@@ -190,6 +200,10 @@ mod avx2 {
         #[inline(always)]
         fn select(mask: __m256d, if_true: Self, if_false: Self) -> Self {
             Self(unsafe { _mm256_blendv_pd(if_false.0, if_true.0, mask) })
+        }
+        #[inline(always)]
+        fn masked(self, mask: __m256d) -> Self {
+            Self(unsafe { _mm256_and_pd(mask, self.0) })
         }
         #[inline(always)]
         fn to_array(self) -> [f64; 4] {

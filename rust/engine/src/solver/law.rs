@@ -29,10 +29,9 @@ pub(super) struct LocalProblem<L> {
 /// Relaxation is skipped exactly when ω_r = 1, so the default costs nothing and rounds nothing.
 #[inline(always)]
 pub(super) fn rst_clb<L: Lane>(p: LocalProblem<L>, relaxation: f64) -> (L, L) {
-    let zero = L::splat(0.0);
-    let closing = p.uf_n.lt(zero);
-    let r_n = L::select(closing, -p.uf_n * p.inv_w_nn, zero);
-    let stick_t = L::select(closing, -p.uf_t * p.inv_w_nn * L::splat(1.0 / 3.0), zero);
+    let closing = p.uf_n.lt(L::splat(0.0));
+    let r_n = (-p.uf_n * p.inv_w_nn).masked(closing);
+    let stick_t = (-p.uf_t * p.inv_w_nn * L::splat(1.0 / 3.0)).masked(closing);
     let bound = p.mu * r_n;
     let slides = stick_t.abs().gt(bound);
     let r_t = L::select(slides, bound.copysign(-p.uf_t), stick_t);
