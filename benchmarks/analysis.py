@@ -5,17 +5,18 @@ on the size).
 
     python benchmarks/analysis.py [--dir /tmp/drumrheo-bench] [--runs 15] [--frames-small 200]
                                   [--frames-large 400] [--repeat 3] [--threads 0]
-                                  [--pandas-runs 2] [--no-polars]
+                                  [--pandas-runs 2] [--no-polars] [--float-encoding bss|plain]
 
 Dataset: a paper-sized drum (R = 0.225 m, d = 3.3 mm, 8 384 grains on a jittered triangular
 lattice), random velocities and moments; the two sizes have the same runs (15) and differ in
 frames per run (200 and 400: 25 M and 50 M grain-rows), so that they have the same cells × runs,
 which is what the analysis' memory grows with (its sums are kept per run), and differ only in
 rows. ``--compression zstd`` (the default) writes what the engine's recorder
-writes (rust/recorder.rs): zstd level 1, BYTE_STREAM_SPLIT and no dictionary for the continuous
+writes (rust/run): zstd level 1, BYTE_STREAM_SPLIT and no dictionary for the continuous
 float columns, DELTA_BINARY_PACKED grain ids, row groups of 10 frames, part files of 100 frames;
 ``snappy`` is pyarrow's default layout (2 parts per run, row groups of 1 Mi rows), for
-comparison. Datasets are written once and kept under ``--dir`` (reused while their manifests
+comparison. ``--float-encoding plain`` writes the zstd layout's float columns PLAIN instead of
+BYTE_STREAM_SPLIT (the encoding the parquet crate decodes with a copy), to compare the two. Datasets are written once and kept under ``--dir`` (reused while their manifests
 exist); the measurements read them from the page cache (the machine has the RAM for both).
 
 Each measurement runs in a fresh Python process, so that its peak RSS (VmHWM, which counts mapped
@@ -41,30 +42,32 @@ from pathlib import Path
 
 import numpy as np
 
-# the recorder's defaults (rust/config.rs, rust/recorder.rs)
+# the recorder's defaults (rust/run: its config and recorder)
 FRAMES_PER_ROW_GROUP = 10
 FRAMES_PER_PART = 100
 FLOAT_COLUMNS = ["radius", "x", "y", "vx", "vy", "omega", "sxx", "sxy", "syx", "syy"]
 
 
-def parquet_layout(compression: str, grains: int, frames: int) -> tuple[int, dict]:
+def parquet_layout(compression: str, grains: int, frames: int,
+                   float_encoding: str = "bss") -> tuple[int, dict]:
     """(parts per run, pyarrow write options) of a layout."""
     if compression == "snappy":
         return 2, {}
     if compression != "zstd":
         raise SystemExit(f"--compression: expected zstd or snappy, got {compression!r}")
+    floats = {"bss": "BYTE_STREAM_SPLIT", "plain": "PLAIN"}[float_encoding]
     dictionary = ["frame", "t", "n_contacts"]
     return max(1, frames // FRAMES_PER_PART), {
         "compression_level": 1,
         "use_dictionary": dictionary,
         "column_encoding": {"grain": "DELTA_BINARY_PACKED"}
-        | dict.fromkeys(FLOAT_COLUMNS, "BYTE_STREAM_SPLIT"),
+        | dict.fromkeys(FLOAT_COLUMNS, floats),
         "row_group_size": FRAMES_PER_ROW_GROUP * grains,
         "write_statistics": True,
     }
 
 
-def write(root: Path, runs: int, frames: int, compression: str) -> int:
+def write(root: Path, runs: int, frames: int, compression: str, float_encoding: str) -> int:
     import pyarrow as pa
 
     from drumrheo.data import synthetic as sy
@@ -102,7 +105,7 @@ def write(root: Path, runs: int, frames: int, compression: str) -> int:
             "n_contacts": rng.integers(0, 6, m).astype(np.uint16),
         }
         table = pa.Table.from_pydict(cols, schema=GRAINS_SCHEMA)
-        parts, options = parquet_layout(compression, n, frames)
+        parts, options = parquet_layout(compression, n, frames, float_encoding)
         sy.write_run(root, drum, 6.0, run, table, n_frames=frames, parts=parts,
                      compression=compression, parquet_options=options)
         rows += m
@@ -242,22 +245,28 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=0, help="native kernel threads (0: all)")
     ap.add_argument("--pandas-runs", type=int, default=2)
     ap.add_argument("--no-polars", action="store_true")
+    ap.add_argument("--float-encoding", default="bss", choices=("bss", "plain"),
+                    help="zstd layout: float columns BYTE_STREAM_SPLIT (the recorder's) or PLAIN")
     ap.add_argument("--child", nargs="*")
     a = ap.parse_args()
     if a.child:
         kind, root, *rest = a.child
         if kind == "write":
-            print(json.dumps({"rows": write(Path(root), int(rest[0]), int(rest[1]), rest[2])}))
+            rows = write(Path(root), int(rest[0]), int(rest[1]), rest[2], rest[3])
+            print(json.dumps({"rows": rows}))
         elif kind == "pandas":
             print(json.dumps(measure_pandas(root, int(rest[0]))))
         else:
             print(json.dumps(measure_fields(root, kind, int(rest[0]))))
         return
-    sizes = {name: (a.dir / f"runs{a.runs}-frames{frames}-{a.compression}", frames)
+    layout = a.compression + ("-plain" if a.compression == "zstd" and a.float_encoding == "plain"
+                              else "")
+    sizes = {name: (a.dir / f"runs{a.runs}-frames{frames}-{layout}", frames)
              for name, frames in (("small", a.frames_small), ("large", a.frames_large))}
     for name, (root, frames) in sizes.items():
         t = time.perf_counter()
-        rows = _child(["write", str(root), str(a.runs), str(frames), a.compression])["rows"]
+        rows = _child(["write", str(root), str(a.runs), str(frames), a.compression,
+                       a.float_encoding])["rows"]
         print(f"dataset {name}: {root}, {a.runs} runs × {frames} frames, {rows / 1e6:.1f} M "
               f"grain-rows ({time.perf_counter() - t:.0f} s to write or find)", flush=True)
     threads = a.threads or os.cpu_count()

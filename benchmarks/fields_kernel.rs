@@ -1,10 +1,10 @@
 //! The analysis' accumulate kernel (rust/fields/src/field_sums.rs) alone, on a grains dataset written by
 //! benchmarks/analysis.py (or the engine): CPU time per grain-row of each pass, split into
-//! reading + decoding Parquet and the row kernel, with the kernel's own page decoder and with
-//! arrow-rs' reader, on one thread (CPU time, so that a shared machine does not blur it).
+//! reading + decoding Parquet (the parquet crate's column readers) and the row kernel, on one
+//! thread by default (CPU time, so that a shared machine does not blur it).
 //!
 //! `cargo bench --bench fields_kernel -- DATASET_DIR [--rpm 6] [--runs N] [--threads T]
-//!  [--only surface|exact|centre] [--decoder auto|arrow]`
+//!  [--only surface|exact|centre]`
 //! `cargo bench --bench fields_kernel -- --kernel`: the row kernels alone, on rows in memory
 //! (a paper-sized bed in random order, as the engine's grain ids are after mixing).
 
@@ -12,8 +12,8 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use drumrheo_fields::field_sums::{
-    add_field_rows, add_surface_rows, field_sums, surface_sums, DecoderChoice, DenseGrid,
-    FieldParams, FieldRows, FieldScratch, GrainsFile, PassTiming, SurfaceRows, SurfaceScratch,
+    add_field_rows, add_surface_rows, field_sums, surface_sums, DenseGrid, FieldParams, FieldRows,
+    FieldScratch, GrainsFile, PassTiming, SurfaceRows, SurfaceScratch,
 };
 
 fn grains_files(root: &Path, rpm: &str, runs: usize) -> Vec<GrainsFile> {
@@ -52,14 +52,13 @@ fn process_cpu_s() -> f64 {
 fn report(name: &str, rows: f64, wall: f64, cpu: f64, t: &PassTiming) {
     println!(
         "{name:28} {:6.1} ns/row CPU (decode {:5.1}, kernel {:5.1}), wall {:5.2} s = {:5.1} M rows/s, \
-         {} items ({} via arrow)",
+         {} items",
         cpu / rows * 1e9,
         t.decode_ns as f64 / rows,
         t.kernel_ns as f64 / rows,
         wall,
         rows / wall / 1e6,
-        t.items,
-        t.arrow_items
+        t.items
     );
 }
 
@@ -177,7 +176,7 @@ fn main() {
     }
     let mut root = None;
     let (mut rpm, mut runs, mut threads) = ("6".to_string(), usize::MAX, 1);
-    let (mut only, mut decoders) = (None, vec![DecoderChoice::Auto, DecoderChoice::Arrow]);
+    let mut only = None;
     let mut it = args.iter();
     while let Some(a) = it.next() {
         match a.as_str() {
@@ -185,13 +184,6 @@ fn main() {
             "--runs" => runs = it.next().and_then(|v| v.parse().ok()).expect("--runs N"),
             "--threads" => threads = it.next().and_then(|v| v.parse().ok()).expect("--threads N"),
             "--only" => only = it.next().cloned(),
-            "--decoder" => {
-                decoders = match it.next().map(String::as_str) {
-                    Some("auto") => vec![DecoderChoice::Auto],
-                    Some("arrow") => vec![DecoderChoice::Arrow],
-                    _ => panic!("--decoder auto|arrow"),
-                }
-            }
             other => root = Some(PathBuf::from(other)),
         }
     }
@@ -218,33 +210,30 @@ fn main() {
     };
     println!("{} files, {threads} thread(s)", files.len());
     let wanted = |what: &str| only.as_deref().is_none_or(|o| o == what);
-    for choice in decoders {
+    let (t0, c0) = (Instant::now(), process_cpu_s());
+    let s = surface_sums(&files, d, threads, &mut || true).expect("surface pass");
+    let rows: f64 = s.grid.touched().map(|c| c.2[0]).sum();
+    if wanted("surface") {
+        report(
+            "surface",
+            rows,
+            t0.elapsed().as_secs_f64(),
+            process_cpu_s() - c0,
+            &s.timing,
+        );
+    }
+    for exact in [true, false] {
+        if !wanted(if exact { "exact" } else { "centre" }) {
+            continue;
+        }
         let (t0, c0) = (Instant::now(), process_cpu_s());
-        let s = surface_sums(&files, d, threads, choice, &mut || true).expect("surface pass");
-        let rows: f64 = s.grid.touched().map(|c| c.2[0]).sum();
-        if wanted("surface") {
-            report(
-                &format!("surface {choice:?}"),
-                rows,
-                t0.elapsed().as_secs_f64(),
-                process_cpu_s() - c0,
-                &s.timing,
-            );
-        }
-        for exact in [true, false] {
-            if !wanted(if exact { "exact" } else { "centre" }) {
-                continue;
-            }
-            let (t0, c0) = (Instant::now(), process_cpu_s());
-            let f = field_sums(&files, &params(exact), threads, choice, &mut || true)
-                .expect("field pass");
-            report(
-                &format!("field {choice:?} exact={exact}"),
-                rows,
-                t0.elapsed().as_secs_f64(),
-                process_cpu_s() - c0,
-                &f.timing,
-            );
-        }
+        let f = field_sums(&files, &params(exact), threads, &mut || true).expect("field pass");
+        report(
+            &format!("field exact={exact}"),
+            rows,
+            t0.elapsed().as_secs_f64(),
+            process_cpu_s() - c0,
+            &f.timing,
+        );
     }
 }

@@ -1,5 +1,6 @@
-"""The compiled accumulate kernel (rust/field_sums.rs, ``kernel="native"``, the default) against
-the polars-expression reference (``kernel="polars"``), and its independence of the thread count.
+"""The compiled accumulate kernel (rust/fields/src/field_sums.rs, ``kernel="native"``, the
+default) against the polars-expression reference (``kernel="polars"``), and its independence of
+the thread count; the Parquet layouts it reads, and its errors.
 
 Both kernels evaluate the same per-row formulas; the per-row values can still differ by an ulp
 (polars turns a division by a literal into a multiplication by its reciprocal) and the sums by
@@ -12,6 +13,8 @@ to 1e-9°. The native result itself does not depend on the number of threads: it
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -240,7 +243,7 @@ def test_not_parquet_is_a_clear_error(tmp_path: Path) -> None:
         assert "\n" not in str(err.value)
 
 
-# --- the kernel's page decoder against arrow-rs' reader ---------------------------------------
+# --- Parquet layouts, read by the parquet crate -------------------------------------------------
 
 _FLOATS = ("x", "y", "vx", "vy", "sxx", "sxy", "syx", "syy")
 
@@ -271,41 +274,40 @@ LAYOUTS = {
     "gzip": ({"compression": "gzip", "row_group_size": 7000}, False),
     "brotli-none-mixed": ({"compression": {"x": "brotli", "y": "none"},
                            "row_group_size": 9000}, True),
-    # DELTA_BINARY_PACKED frames: the page decoder does not know it, so the surface pass reads
-    # these row groups with the arrow reader
     "delta-frames": ({"use_dictionary": False, "column_encoding": {"frame": "DELTA_BINARY_PACKED"},
                       "row_group_size": 6000}, True),
 }
 
 
 @pytest.mark.parametrize("layout", list(LAYOUTS))
-def test_page_decoder_reads_what_arrow_reads(tmp_path: Path, layout: str) -> None:
-    """Bit-identical sums from the kernel's own page decoder (decoder='auto') and from
-    arrow-rs' reader (decoder='arrow') on every layout, 20 000 rows in row groups that are not
-    multiples of the 4 Ki-row chunks."""
+def test_every_layout_reads_the_same_values(tmp_path: Path, layout: str) -> None:
+    """Bit-identical sums from each layout and from the same rows in the simplest one (PLAIN,
+    uncompressed, no dictionary, version-1 pages) with the same row groups, so the same work
+    items: only the encoding differs. 20 000 rows in row groups that are not multiples of the
+    4 Ki-row chunks."""
     opts, nullable = LAYOUTS[layout]
-    path = tmp_path / f"{layout}.parquet"
-    pq.write_table(_grains_table(20_000, nullable), path, **opts)
-    args = ([str(path)], [3], 3.3e-3, 0.6, (0.8, -0.6), (0.6, 0.8), 1.0)
-    auto = _core.field_sums(*args, threads=2)
-    ref = _core.field_sums(*args, threads=2, decoder="arrow")
-    assert ref["timing"]["arrow_items"] == ref["timing"]["items"] >= 1
-    assert auto["timing"]["arrow_items"] == 0
-    assert auto["n"].sum() == 20_000
+    table = _grains_table(20_000, nullable)
+    path, plain = tmp_path / f"{layout}.parquet", tmp_path / "plain.parquet"
+    pq.write_table(table, path, **opts)
+    pq.write_table(table, plain, compression="none", use_dictionary=False,
+                   data_page_version="1.0",
+                   row_group_size=opts.get("row_group_size", 1024 * 1024))
+    assert pq.ParquetFile(path).num_row_groups == pq.ParquetFile(plain).num_row_groups
+    args = (3.3e-3, 0.6, (0.8, -0.6), (0.6, 0.8), 1.0)
+    got = _core.field_sums([str(path)], [3], *args, threads=2)
+    ref = _core.field_sums([str(plain)], [3], *args, threads=2)
+    assert got["timing"]["items"] == pq.ParquetFile(path).num_row_groups
+    assert got["n"].sum() == 20_000
     for k in ("run", "ix", "iz", "n", *RAW_COLUMNS[1:], *OVERLAP_COLUMNS):
-        assert np.array_equal(auto[k], ref[k]), k
-    s_auto = _core.surface_sums([str(path)], [3], 3.3e-3)
-    s_ref = _core.surface_sums([str(path)], [3], 3.3e-3, decoder="arrow")
-    if layout == "delta-frames":
-        assert s_auto["timing"]["arrow_items"] == s_auto["timing"]["items"]
-    else:
-        assert s_auto["timing"]["arrow_items"] == 0
+        assert np.array_equal(got[k], ref[k]), k
+    s_got = _core.surface_sums([str(path)], [3], 3.3e-3)
+    s_ref = _core.surface_sums([str(plain)], [3], 3.3e-3)
     for k in ("frames_run", "frames", "jx", "jy", "rows", "r2", "ax", "ay", "r_max"):
-        assert np.array_equal(s_auto[k], s_ref[k]), k
-    assert s_auto["frames"].tolist() == [40]
+        assert np.array_equal(s_got[k], s_ref[k]), k
+    assert s_got["frames"].tolist() == [40]
 
 
-def test_nulls_are_refused_by_both_decoders(tmp_path: Path) -> None:
+def test_nulls_are_refused(tmp_path: Path) -> None:
     t = _grains_table(3000)
     vy = t["vy"].to_numpy().astype(object)
     vy[1234] = None
@@ -313,10 +315,9 @@ def test_nulls_are_refused_by_both_decoders(tmp_path: Path) -> None:
     for version in ("1.0", "2.0"):
         path = tmp_path / f"nulls-{version}.parquet"
         pq.write_table(t, path, data_page_version=version, use_dictionary=False)
-        for decoder in ("auto", "arrow"):
-            with pytest.raises(DatasetError, match=r"nulls-.*\.parquet: column 'vy'.* null"):
-                _core.field_sums([str(path)], [0], 3.3e-3, 0.6, (1.0, 0.0), (0.0, 1.0), 1.0,
-                                 decoder=decoder)
+        with pytest.raises(DatasetError, match=r"nulls-.*\.parquet: column 'vy'.* null") as err:
+            _core.field_sums([str(path)], [0], 3.3e-3, 0.6, (1.0, 0.0), (0.0, 1.0), 1.0)
+        assert "\n" not in str(err.value)
 
 
 def test_corrupt_pages_give_errors_never_a_crash(tmp_path: Path) -> None:
@@ -337,16 +338,58 @@ def test_corrupt_pages_give_errors_never_a_crash(tmp_path: Path) -> None:
                 bad[pos] = int(rng.integers(0, 256))
             path = tmp_path / f"bad-{layout}-{trial}.parquet"
             path.write_bytes(bytes(bad))
-            for decoder in ("auto", "arrow"):
-                try:
-                    _core.field_sums([str(path)], [0], 3.3e-3, 0.6, (1.0, 0.0), (0.0, 1.0), 1.0,
-                                     decoder=decoder)
-                    _core.surface_sums([str(path)], [0], 3.3e-3, decoder=decoder)
-                    seen["ok"] += 1
-                except DatasetError as err:
-                    assert str(err).startswith(str(path)) and "\n" not in str(err)
-                    seen["error"] += 1
-    assert seen["error"] > 20, seen
+            try:
+                _core.field_sums([str(path)], [0], 3.3e-3, 0.6, (1.0, 0.0), (0.0, 1.0), 1.0)
+                _core.surface_sums([str(path)], [0], 3.3e-3)
+                seen["ok"] += 1
+            except DatasetError as err:
+                assert str(err).startswith(str(path)) and "\n" not in str(err)
+                seen["error"] += 1
+    assert seen["error"] > 10, seen
+
+
+# A child process reads a part file (50 row groups) while a thread of it truncates the file as
+# soon as the kernel holds it open: while the footer is read or a row group (each work item opens
+# the file again). Either way the call must fail with the one-line DatasetError (exit code 3); a
+# reader of a memory map would die of SIGBUS (exit code -7) instead.
+_TRUNCATE_CHILD = """
+import os, sys, threading, time
+from drumrheo import _core
+from drumrheo.errors import DatasetError
+path, keep = sys.argv[1], int(sys.argv[2])
+real = os.path.realpath(path)
+def cut():
+    while True:
+        for fd in os.listdir("/proc/self/fd"):
+            try:
+                if os.readlink(f"/proc/self/fd/{fd}") == real:
+                    os.truncate(path, keep)
+                    return
+            except OSError:
+                pass
+        time.sleep(1e-4)
+threading.Thread(target=cut, daemon=True).start()
+try:
+    _core.field_sums([path], [0], 3.3e-3, 0.6, (1.0, 0.0), (0.0, 1.0), 1.0, threads=1)
+except DatasetError as err:
+    print(err)
+    sys.exit(3)
+"""
+
+
+@pytest.mark.parametrize("keep", ["half", "empty"])
+def test_a_file_truncated_while_read_is_an_error_not_a_crash(tmp_path: Path, keep: str) -> None:
+    path = tmp_path / "part.parquet"
+    opts, _ = LAYOUTS["recorder"]
+    pq.write_table(_grains_table(200_000, False), path, **opts)
+    size = path.stat().st_size
+    cut = {"half": size // 2, "empty": 0}[keep]
+    child = subprocess.run([sys.executable, "-c", _TRUNCATE_CHILD, str(path), str(cut)],
+                           capture_output=True, text=True, timeout=300)
+    assert child.returncode == 3, (child.returncode, child.stderr[-2000:])
+    assert path.stat().st_size == cut
+    lines = child.stdout.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(str(path)), child.stdout
 
 
 def test_a_corrupt_file_in_a_dataset_is_one_line_through_the_api(tmp_path: Path) -> None:

@@ -88,17 +88,15 @@ def run_protocol(
 def rpm_label(rpm: float) -> str: ...
 def checkpoint_path(out_dir: str | os.PathLike[str], rpm: float, run: int) -> Path: ...
 
-# --- the analysis' accumulate kernel (rust/field_sums.rs) ----------------------------------------
-# Both return numpy arrays by name, and "timing": {"decode_s", "kernel_s", "items",
-# "arrow_items"}. ``decoder``: "auto" (the kernel's page decoder where it applies) or "arrow"
-# (arrow-rs' reader everywhere, the reference the tests compare it with).
+# --- the analysis' accumulate kernel (rust/fields/src/field_sums.rs) ------------------------------
+# Both return numpy arrays by name, and "timing": {"decode_s", "kernel_s", "items"} (CPU seconds
+# reading and decoding Parquet, in the row kernel; work items).
 
 def surface_sums(
     paths: Sequence[str | os.PathLike[str]],
     runs: Sequence[int],
     mean_diameter: float,
     threads: int = 0,
-    decoder: str = "auto",
 ) -> dict[str, Any]: ...
 def field_sums(
     paths: Sequence[str | os.PathLike[str]],
@@ -110,5 +108,4 @@ def field_sums(
     cell: float,
     exact: bool = True,
     threads: int = 0,
-    decoder: str = "auto",
 ) -> dict[str, Any]: ...

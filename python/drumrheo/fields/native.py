@@ -1,9 +1,11 @@
-"""The compiled kernel (rust/field_sums.rs through `drumrheo._core`): both passes over the files.
+"""The compiled kernel (rust/fields/src/field_sums.rs through `drumrheo._core`): both passes over
+the files.
 
-It reads the Parquet files itself (projected columns, one work item per row group, partial sums
-merged in a fixed order, so its result does not depend on the number of threads) and returns the
-same tables as `drumrheo.fields.reference`. This is the only module of the analysis that touches
-`drumrheo._core`, and only its field kernel (never the engine).
+It reads the Parquet files itself (the parquet crate's column readers, projected columns, one work
+item per row group, partial sums merged in a fixed order, so its result does not depend on the
+number of threads) and returns the same tables as `drumrheo.fields.reference`. This is the only
+module of the analysis that touches `drumrheo._core`, and only its field kernel (never the
+engine).
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-//! Exact disk–cell overlap areas of the analysis (fields.py `_overlap_columns`, PHYSICS.md §4).
+//! Exact disk–cell overlap areas of the analysis (docs/physics.md §4; the reference is
+//! `_overlap_columns` of python/drumrheo/fields/reference.py).
 //!
 //! A disk of radius r centred in its own square cell of side c (r < c) reaches at most the eight
 //! neighbours. With h the distance from the centre to an edge of its cell and u = clip(h/r, 0, 1),
@@ -6,10 +7,10 @@
 //! and the area beyond two perpendicular edges (a corner) is
 //! K = r² [½(g_a + g_b) + u_a u_b − π/4] where u_a² + u_b² < 1, else 0. Only these eight
 //! primitives (four segments l, r, d, u; four corners ld, lu, rd, ru) are summed per cell;
-//! `overlap_areas` (and fields.py `spread_overlaps`) turn them into the nine areas.
+//! `overlap_areas` (and sums.py `spread_overlaps`) turn them into the nine areas.
 //!
 //! Two implementations, bit-identical (a test compares them): `overlap_primitives`, one disk with
-//! the formulas as written (the reference, as in fields.py), and `overlap_chunk`, the kernel's,
+//! the formulas as written (the reference, as in reference.py), and `overlap_chunk`, the kernel's,
 //! over a chunk of disks. The chunk version uses that a disk reaches the *far* edge of its cell in
 //! x or z only when it is wider than half the cell and its centre is near the middle (a few %
 //! of grains at c = 1 d): it evaluates g for the two near edges in a loop without branches, which
@@ -90,7 +91,7 @@ fn corner(r2: f64, ua: f64, uua: f64, ga: f64, ub: f64, uub: f64, gb: f64) -> f6
 }
 
 /// Distances from (x, z) to the edges l, r, d, u of cell (ixf, izf) of side `cell`, in the order
-/// and with the operations of fields.py.
+/// and with the operations of reference.py.
 #[inline(always)]
 fn edge_distances(x: f64, z: f64, ixf: f64, izf: f64, cell: f64) -> [f64; 4] {
     [
@@ -103,7 +104,7 @@ fn edge_distances(x: f64, z: f64, ixf: f64, izf: f64, cell: f64) -> [f64; 4] {
 
 /// The eight overlap primitives (segments l, r, d, u; corners ld, lu, rd, ru), in units of the
 /// cell coordinates squared, of a disk of radius `r` centred at (x, z) in the cell whose float
-/// indices are (ixf, izf) on a grid of side `cell`. Same operations, same order as fields.py.
+/// indices are (ixf, izf) on a grid of side `cell`. Same operations, same order as reference.py.
 pub fn overlap_primitives(x: f64, z: f64, r: f64, ixf: f64, izf: f64, cell: f64) -> [f64; 8] {
     primitives(x, z, r, ixf, izf, cell)
 }
@@ -134,7 +135,7 @@ fn primitives(x: f64, z: f64, r: f64, ixf: f64, izf: f64, cell: f64) -> [f64; 8]
 }
 
 /// The nine overlap areas (offsets −1, 0, 1 in i and j, index (di + 1) · 3 + (dj + 1)) from the
-/// primitives, the way fields.py `spread_overlaps` distributes them. They add up to π r².
+/// primitives, the way sums.py `spread_overlaps` distributes them. They add up to π r².
 pub fn overlap_areas(prim: &[f64; 8], r: f64) -> [f64; 9] {
     let [sl, sr, sd, su, kld, klu, krd, kru] = *prim;
     let own = std::f64::consts::PI * r * r - sl - sr - sd - su + kld + klu + krd + kru;
@@ -251,7 +252,7 @@ mod tests {
     use super::*;
     use std::f64::consts::PI;
 
-    /// Σ of the nine overlaps is π r² (PHYSICS.md §4: exact overlap areas partition the disk).
+    /// Σ of the nine overlaps is π r² (docs/physics.md §4: exact overlap areas partition the disk).
     #[test]
     fn overlaps_of_a_straddling_disk_add_up_to_its_area() {
         let cell = 1.0;

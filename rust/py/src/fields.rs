@@ -5,8 +5,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use drumrheo_fields::field_sums::{
-    self as kernel, DecoderChoice, FieldParams, GrainsFile, KernelError, PassTiming, FIELD_SLOTS,
-    N_FIELD,
+    self as kernel, FieldParams, GrainsFile, KernelError, PassTiming, FIELD_SLOTS, N_FIELD,
 };
 
 use crate::{array, Error, Result};
@@ -54,19 +53,17 @@ fn detached<T: Send>(
 /// a dict of numpy arrays, `frames_run`/`frames` (distinct frames per run) and the lab grid of
 /// side `mean_diameter`: `jx`, `jy`, `rows`, `r2`, `ax`, `ay`, `r_max` (SI units).
 #[pyfunction]
-#[pyo3(signature = (paths, runs, mean_diameter, threads=0, decoder="auto"))]
+#[pyo3(signature = (paths, runs, mean_diameter, threads=0))]
 fn surface_sums<'py>(
     py: Python<'py>,
     paths: Vec<std::path::PathBuf>,
     runs: Vec<i64>,
     mean_diameter: f64,
     threads: usize,
-    decoder: &str,
 ) -> Result<Bound<'py, PyDict>> {
     let files = grains_files(paths, runs)?;
-    let choice = decoder_choice(decoder)?;
     let s = detached(py, |keep_going| {
-        kernel::surface_sums(&files, mean_diameter, threads, choice, keep_going)
+        kernel::surface_sums(&files, mean_diameter, threads, keep_going)
     })?;
     let d = PyDict::new(py);
     d.set_item("frames_run", array(py, s.frames.keys().copied().collect()))?;
@@ -86,11 +83,11 @@ fn surface_sums<'py>(
 }
 
 /// The field pass of one speed: raw sums per (run, ix, iz) as a dict of numpy arrays `run`,
-/// `ix`, `iz` and the slots of `field_sums::FIELD_SLOTS` (fields.py `_RAW_COLUMNS` and
+/// `ix`, `iz` and the slots of `field_sums::FIELD_SLOTS` (sums.py `RAW_COLUMNS` and
 /// `OVERLAP_COLUMNS`; `n` as uint64), sorted by run, ix, iz.
 #[pyfunction]
 #[pyo3(signature = (
-    paths, runs, mean_diameter, omega, e_x, e_z, cell, exact=true, threads=0, decoder="auto"
+    paths, runs, mean_diameter, omega, e_x, e_z, cell, exact=true, threads=0
 ))]
 #[allow(clippy::too_many_arguments)]
 fn field_sums<'py>(
@@ -104,10 +101,8 @@ fn field_sums<'py>(
     cell: f64,
     exact: bool,
     threads: usize,
-    decoder: &str,
 ) -> Result<Bound<'py, PyDict>> {
     let files = grains_files(paths, runs)?;
-    let choice = decoder_choice(decoder)?;
     let params = FieldParams {
         mean_diameter,
         omega,
@@ -117,7 +112,7 @@ fn field_sums<'py>(
         exact,
     };
     let sums = detached(py, |keep_going| {
-        kernel::field_sums(&files, &params, threads, choice, keep_going)
+        kernel::field_sums(&files, &params, threads, keep_going)
     })?;
     let cells: Vec<(i64, i32, i32, &[f64; N_FIELD])> = sums
         .runs
@@ -139,26 +134,13 @@ fn field_sums<'py>(
     Ok(d)
 }
 
-/// CPU time of a pass: decode and kernel seconds, work items (and those read by arrow-rs).
+/// CPU time of a pass: decode and kernel seconds, work items.
 fn timing_dict<'py>(py: Python<'py>, t: &PassTiming) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("decode_s", t.decode_ns as f64 * 1e-9)?;
     d.set_item("kernel_s", t.kernel_ns as f64 * 1e-9)?;
     d.set_item("items", t.items)?;
-    d.set_item("arrow_items", t.arrow_items)?;
     Ok(d)
-}
-
-/// `decoder`: "auto" (the kernel's page decoder where it applies) or "arrow" (arrow-rs' reader
-/// everywhere, the reference the tests compare it with).
-fn decoder_choice(decoder: &str) -> PyResult<DecoderChoice> {
-    match decoder {
-        "auto" => Ok(DecoderChoice::Auto),
-        "arrow" => Ok(DecoderChoice::Arrow),
-        other => Err(pyo3::exceptions::PyValueError::new_err(format!(
-            "decoder: expected 'auto' or 'arrow', got {other:?}"
-        ))),
-    }
 }
 
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
