@@ -16,12 +16,13 @@ writes (rust/run): zstd level 1, BYTE_STREAM_SPLIT and no dictionary for the con
 float columns, DELTA_BINARY_PACKED grain ids, row groups of 10 frames, part files of 100 frames;
 ``snappy`` is pyarrow's default layout (2 parts per run, row groups of 1 Mi rows), for
 comparison. ``--float-encoding plain`` writes the zstd layout's float columns PLAIN instead of
-BYTE_STREAM_SPLIT (the encoding the parquet crate decodes with a copy), to compare the two. Datasets are written once and kept under ``--dir`` (reused while their manifests
-exist); the measurements read them from the page cache (the machine has the RAM for both).
+BYTE_STREAM_SPLIT (PLAIN is what the parquet crate decodes with a copy), to compare the two.
+Datasets are written once and kept under ``--dir`` (reused while their manifests exist); the
+measurements read them from the page cache (the machine has the RAM for both).
 
-Each measurement runs in a fresh Python process, so that its peak RSS (VmHWM, which counts mapped
-file pages too) is its own; the files are read once before the measurements of a size so that every
-kernel finds them in the page cache; the timed region is the ``grain_scale_fields`` call (both
+Each measurement runs in a fresh Python process, so that its peak RSS (VmHWM) is its own; the
+files are read once before the measurements of a size so that every kernel finds them in the page
+cache; the timed region is the ``grain_scale_fields`` call (both
 passes, the derived fields, the lazy scipy import), not the interpreter or package import. The
 native kernel is measured ``--repeat`` times and the median reported (the machine is shared: the
 1-minute load average is printed with every figure), with its CPU time per row split into Parquet
