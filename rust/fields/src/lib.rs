@@ -2,8 +2,8 @@
 //!
 //! One idea: read grains Parquet files and add their rows into per-cell sums. [`field_sums`]
 //! runs the surface and field passes over work items; [`overlap`] gives the exact disk–cell
-//! overlaps, [`dense_grid`] the cells the sums go into, [`row_group_columns`] the decoded
-//! Parquet pages.
+//! overlaps, [`dense_grid`] the cells the sums go into, [`row_group_columns`] the projected
+//! columns of a row group, read by the parquet crate.
 //!
 //! It reads the dataset's schema and nothing else: it must not depend on the engine or the run
 //! crate, so it analyses files written by any engine that follows the schema.
