@@ -29,7 +29,7 @@ For each case two ratios are printed:
   noise of two separately timed runs.
 
 Bytes per grain-frame = bytes of the grains files / rows (one row per grain per frame); raw data
-is 94 B per row (2 × u32, f32, 10 × f64, u16 … as in DESIGN.md).
+is 94 B per row (2 × u32, f32, 10 × f64, u16 … as in docs/dataset.md).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Dataset access: the Parquet contract of DESIGN.md, checked at the boundary."""
+"""Dataset access: the Parquet contract of docs/dataset.md, checked at the boundary."""
 
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ def small(tmp_path: Path) -> Path:
 
 
 def test_schema_types_are_the_contract() -> None:
-    # DESIGN.md / the records issue: exact types
+    # docs/dataset.md / the records issue: exact types
     assert GRAINS_SCHEMA.field("frame").type == pa.uint32()
     assert GRAINS_SCHEMA.field("radius").type == pa.float32()
     assert GRAINS_SCHEMA.field("n_contacts").type == pa.uint16()
@@ -179,7 +179,7 @@ def test_wrong_schema_version(small: Path) -> None:
 
 
 def test_path_layout_is_the_one_of_design_md(tmp_path: Path) -> None:
-    """drumrheo.data.paths spells DESIGN.md's layout (the literals are DESIGN.md's)."""
+    """drumrheo.data.paths spells docs/dataset.md's layout (the literals are docs/dataset.md's)."""
     from drumrheo.data.paths import checkpoint_path, config_path, run_of_part
 
     assert config_path(tmp_path) == tmp_path / "config.toml"

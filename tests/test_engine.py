@@ -22,7 +22,7 @@ def test_presets_resolve_to_the_reference_setup() -> None:
     assert paper["grains"]["n"] == 7183
     assert paper["drum"]["radius"] == 0.225
     assert paper["solver"]["dt"] == 5e-4
-    # PHYSICS.md §1: whole steps per snapshot at 2, 6, 12 rpm are 150, 50, 25.
+    # docs/physics.md §1: whole steps per snapshot at 2, 6, 12 rpm are 150, 50, 25.
     assert [steps_per_frame(paper, r) for r in (2, 6, 12)] == [150, 50, 25]
 
 
@@ -78,7 +78,7 @@ def test_stepping_gives_arrays_by_grain_id_and_statistics() -> None:
     assert np.all(contacts["gap"] <= 0.0)
     assert np.all(contacts["rn"] >= 0.0)
     # The walls carry the bed: averaged over 0.2 s of steady rolling, the vertical wall force
-    # is the grains' weight (PHYSICS.md §7 sees 1 %; 3 % allows for this 80-disk bed's surges).
+    # is the grains' weight (docs/physics.md §7 sees 1 %; 3 % allows for this 80-disk bed's surges).
     g = sim.grains()
     weight = (2700.0 * np.pi * g["radius"] ** 2).sum() * 9.81
     forces = []

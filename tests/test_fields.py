@@ -2,8 +2,8 @@
 
 Grains sit on a square lattice of spacing 1 d aligned with the analysis frame, so with cells of
 1 d every cell holds exactly one grain centre: cell sums are then the prescribed per-grain values
-and the expected fields follow by hand from PHYSICS.md §4. The surface angle is passed explicitly
-where a test needs cells exactly on the lattice; measuring it is tested separately.
+and the expected fields follow by hand from docs/physics.md §4. The surface angle is passed
+explicitly where a test needs cells exactly on the lattice; measuring it is tested separately.
 """
 
 from __future__ import annotations
@@ -106,7 +106,7 @@ def test_overlap_areas_match_quadrature(cell: float) -> None:
 
 
 def test_nu_conserves_grain_area(tmp_path: Path) -> None:
-    """Σ ν·|cell| = mean total grain area per frame (PHYSICS.md §6), polydisperse, jittered."""
+    """Σ ν·|cell| = mean total grain area per frame (docs/physics.md §6), polydisperse, jittered."""
     rng = np.random.default_rng(1)
 
     def fn(x, z, rpm, run, frame):  # type: ignore[no-untyped-def]
@@ -154,7 +154,7 @@ def test_rigid_rotation_has_zero_strain_rate(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(("convention", "factor"), [("study", 0.5), ("jop", 1.0)])
 def test_simple_shear(tmp_path: Path, convention: str, factor: float) -> None:
-    """u_x = s z: |γ̇ᵈ| = s/2 (study) or s (jop), PHYSICS.md §4; θ_γ̇ = 45° (major axis of
+    """u_x = s z: |γ̇ᵈ| = s/2 (study) or s (jop), docs/physics.md §4; θ_γ̇ = 45° (major axis of
     [[0, s/2], [s/2, 0]] is (1, 1)/√2), and this holds for either sense of rotation."""
     s = 3.0  # 1/s
 
@@ -237,7 +237,7 @@ def test_rotated_stress_dtheta_and_invariants(tmp_path: Path, phi: float, theta0
 
 def test_kinetic_stress_and_mu_xz(tmp_path: Path) -> None:
     """Frames alternate a drum-frame velocity ±w along e_x on a uniform shear s: per cell the mean
-    is the shear flow and δv = ±w, so σᵏ_xx = −m w²/d², P gains m w²/(2d²) (PHYSICS.md §4)."""
+    is the shear flow and δv = ±w, so σᵏ_xx = −m w²/d², P gains m w²/(2d²) (docs/physics.md §4)."""
     w, s = 0.02, 2.0
     tau, p0 = 0.4, 3.0  # N: S = −p0 1 + τ (e_x e_z + e_z e_x)
 

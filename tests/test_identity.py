@@ -28,7 +28,7 @@ def test_differences_name_the_first_field() -> None:
     assert identity_difference(config, config) is None
     other = load_config("quick", protocol={"seed": config["protocol"]["seed"] + 1})
     assert (identity_difference(config, other) or "").startswith("protocol.seed = ")
-    # checkpoint interval and threads do not change the records (as in rust/protocol.rs)
+    # checkpoint interval and threads do not change the records (as in rust/run/src/protocol.rs)
     same = load_config("quick", protocol={"checkpoint_s": 7.0}, solver={"threads": 2},
                        drum={"rpm": [3.0]}, preset=None)
     assert identity_difference(config, same) is None

@@ -18,8 +18,8 @@ from drumrheo.data.paths import checkpoint_path, manifest_path
 
 
 def _checkpoint(path: Path, position: dict) -> None:
-    """A checkpoint in the engine's layout (rust/protocol.rs encode_checkpoint): magic, u64 LE
-    length + JSON position, u64 LE length + snapshot (empty here), 8 checksum bytes."""
+    """A checkpoint in the engine's layout (rust/run/src/protocol.rs encode_checkpoint): magic, u64
+    LE length + JSON position, u64 LE length + snapshot (empty here), 8 checksum bytes."""
     body = json.dumps(position).encode()
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(MAGIC + struct.pack("<Q", len(body)) + body + struct.pack("<Q", 0)

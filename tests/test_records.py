@@ -170,7 +170,7 @@ def test_contacts_agree_with_grain_counts(recorded: tuple[Path, dict[str, Any], 
 
 
 def test_one_disk_on_the_bottom_has_syy_minus_m_g_r(tmp_path: Path) -> None:
-    # PHYSICS.md §3: for a disk resting on the wall under gravity S_yy = -m g r, the rest ~0.
+    # docs/physics.md §3: for a disk resting on the wall under gravity S_yy = -m g r, the rest ~0.
     # The drum turns (24 rpm), so the disk rocks about the bottom: within 1 % here.
     config = load_config("quick", grains={"n": 1}, drum={"radius": 0.025, "rpm": [RPM]},
                          protocol={"n_frames": 10, "transient_turns": 0.5, "settle_max_s": 1.0})
@@ -252,7 +252,7 @@ def test_rpm_labels_match_the_engine() -> None:
 
 
 def test_checkpoint_paths_match_the_engine(tmp_path: Path) -> None:
-    """drumrheo.data.paths spells the checkpoint path as rust/protocol.rs does."""
+    """drumrheo.data.paths spells the checkpoint path as rust/run/src/protocol.rs does."""
     core: Any = importlib.import_module("drumrheo._core")
     for rpm, run in ((6.0, 0), (2.5, 3), (1 / 3, 12)):
         assert Path(core.checkpoint_path(str(tmp_path), rpm, run)) == checkpoint_path(

@@ -1,4 +1,4 @@
-"""Type stubs of the native module (rust/python.rs): every function, class and constant it exports,
+"""Type stubs of the native module (rust/py/src): every function, class and constant it exports,
 with every argument and its default. Checked against the built module by
 ``python -m mypy.stubtest drumrheo._core`` (tests/test_imports.py runs it when mypy is installed).
 
@@ -13,7 +13,7 @@ from typing import Any, final
 
 import numpy as np
 
-# every name rust/python.rs `_core` adds to the module
+# every name rust/py/src `_core` adds to the module
 __all__ = [
     "SCHEMA_VERSION",
     "World",
@@ -35,7 +35,7 @@ __all__ = [
 __version__: str
 SCHEMA_VERSION: int
 
-# --- configuration (rust/config.rs) --------------------------------------------------------------
+# --- configuration (rust/run/src/config.rs) -------------------------------------------------------
 
 def resolve_config_json(text: str) -> str: ...
 def resolve_config_toml(text: str) -> str: ...
@@ -72,7 +72,7 @@ class World:
     def grains(self) -> dict[str, np.ndarray]: ...
     def contacts(self) -> dict[str, np.ndarray]: ...
 
-# --- one run of the protocol (rust/protocol.rs) --------------------------------------------------
+# --- one run of the protocol (rust/run/src/protocol.rs) -------------------------------------------
 
 def run_protocol(
     config_json: str,

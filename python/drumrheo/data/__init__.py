@@ -1,4 +1,4 @@
-"""The dataset, the contract between the engine and the analysis (DESIGN.md "Dataset"):
+"""The dataset, the contract between the engine and the analysis (docs/dataset.md):
 
 - `schemas`: the one table of columns and types, the metadata keys;
 - `paths`: the one spelling of the path layout (and of a speed, ``f"{rpm:g}"``);

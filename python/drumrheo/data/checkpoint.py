@@ -1,7 +1,7 @@
 """Where a run in flight is, read from its checkpoint without the engine.
 
 A checkpoint (``DIR/checkpoints/rpm=<rpm>/run=<run>.ckpt``) is the engine's file
-(rust/protocol.rs, `encode_checkpoint`): the 16-byte magic ``DRUMRHEO-CKPT-01``, a u64
+(rust/run/src/protocol.rs, `encode_checkpoint`): the 16-byte magic ``DRUMRHEO-CKPT-01``, a u64
 little-endian length and the run's *position* as JSON (phase, steps per phase, frames closed,
 wall seconds per phase, the pending stats rows, the files' metadata), then the engine snapshot and
 an FNV-1a checksum. `drumrheo info` reads only the magic and the JSON position (a few kB), not

@@ -1,4 +1,5 @@
-"""Access to a drumrheo dataset: the Parquet contract of DESIGN.md, checked once at the boundary.
+"""Access to a drumrheo dataset: the Parquet contract of docs/dataset.md, checked once
+at the boundary.
 
 A dataset directory holds three hive-partitioned tables (``grains``, ``contacts``, ``stats``) under
 ``<table>/rpm=<rpm>/run=<run>/part-<k>.parquet`` and one manifest per run under

@@ -1,4 +1,4 @@
-"""The analysis frame of PHYSICS.md §4, in which fields.parquet is written (DESIGN.md).
+"""The analysis frame of docs/physics.md §4, in which fields.parquet is written (docs/dataset.md).
 
 x along the mean free surface pointing downhill, z out of the bed. It is part of the data
 contract (the fields' columns are projections on it), so the synthetic writers and the fields
@@ -20,7 +20,7 @@ def analysis_basis(surface_angle_deg: float, omega: float) -> tuple[np.ndarray, 
     drum, whose bed is carried up on the +x side. e_z = (−sin α, cos α) points out of the bed;
     e_x is the line's direction that goes downhill (negative y component). For a level surface the
     sense of rotation decides: the flow goes toward −x when Ω ≥ 0. For Ω > 0 the pair (e_x, e_z)
-    is left-handed; components are projections, so this does not matter (DESIGN.md).
+    is left-handed; components are projections, so this does not matter (docs/dataset.md).
     """
     a = math.radians(surface_angle_deg)
     t = np.array([math.cos(a), math.sin(a)])

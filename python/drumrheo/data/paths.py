@@ -1,4 +1,4 @@
-"""The path layout of a dataset (DESIGN.md "Dataset"): the one place that spells it.
+"""The path layout of a dataset (docs/dataset.md): the one place that spells it.
 
 ```
 DIR/config.toml                                    resolved campaign config
@@ -10,7 +10,7 @@ DIR/results/                                       default output of `drumrheo a
 
 A speed is spelled ``f"{rpm:g}"`` (``6``, ``2.5``) in paths, in JSON keys (fits.json) and in
 labels; `rpm_label` is that spelling, everywhere. The engine spells checkpoint and part paths
-itself (rust/protocol.rs); tests/test_records.py checks that both spellings agree.
+itself (rust/run/src/protocol.rs); tests/test_records.py checks that both spellings agree.
 """
 
 from __future__ import annotations

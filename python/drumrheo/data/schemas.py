@@ -1,9 +1,9 @@
-"""The schema of a dataset (DESIGN.md "Dataset"): one table of every column of the three tables.
+"""The schema of a dataset (docs/dataset.md): one table of every column of the three tables.
 
 This is the one place that spells the columns and their Arrow types; the pyarrow schemas, the
 checks of `drumrheo.data.dataset` and the writers of `drumrheo.data.synthetic` are derived from
-it. The Rust recorder (rust/recorder.rs) writes the same columns; tests/test_records.py checks
-that what it writes matches `SCHEMAS`.
+it. The Rust recorder (rust/run/src/recorder.rs) writes the same columns; tests/test_records.py
+checks that what it writes matches `SCHEMAS`.
 """
 
 from __future__ import annotations
@@ -60,7 +60,7 @@ COLUMNS: tuple[tuple[str, str, pa.DataType, str], ...] = (
     ("stats", "surface_angle_deg", pa.float64(), "free-surface angle, degrees"),
 )
 
-#: Types accepted besides the canonical one (DESIGN.md allows i64 contact indices).
+#: Types accepted besides the canonical one (docs/dataset.md allows i64 contact indices).
 ALTERNATIVE_TYPES: dict[tuple[str, str], tuple[pa.DataType, ...]] = {
     ("contacts", "i"): (pa.int64(),),
     ("contacts", "j"): (pa.int64(),),

@@ -1,7 +1,7 @@
-"""Writers of synthetic datasets that follow the Parquet contract of DESIGN.md.
+"""Writers of synthetic datasets that follow the Parquet contract of docs/dataset.md.
 
 Used by the tests (grains on a lattice, velocities and moments set analytically) and by the
-analysis benchmark. Fields are usually prescribed in the analysis frame of PHYSICS.md §4
+analysis benchmark. Fields are usually prescribed in the analysis frame of docs/physics.md §4
 (x down the surface, z out of the bed, lengths in d, drum-frame velocities) and converted here to
 what an engine would record (lab frame, SI units, lab velocities, lab-frame moments).
 """
@@ -148,7 +148,7 @@ def grains_from_analysis(
 
 def grains_table(frames: Iterable[tuple[int, Mapping[str, np.ndarray]]], dt_frame: float
                  ) -> pa.Table:
-    """A grains table (schema of DESIGN.md) from (frame index, lab-frame arrays) pairs."""
+    """A grains table (schema of docs/dataset.md) from (frame index, lab-frame arrays) pairs."""
     cols: dict[str, list[np.ndarray]] = {f.name: [] for f in GRAINS_SCHEMA}
     for k, g in frames:
         n = len(g["x"])

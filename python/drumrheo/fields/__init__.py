@@ -1,8 +1,8 @@
-"""Grain-scale Eulerian fields (PHYSICS.md §4), in data-flow order:
+"""Grain-scale Eulerian fields (docs/physics.md §4), in data-flow order:
 
 - `sums`: the additive per-(speed, run, cell) sums and what each speed's pass measured (the leaf);
 - `reference` / `native`: the two kernels that compute them from the Parquet rows (polars
-  expressions; the compiled kernel of rust/field_sums.rs);
+  expressions; the compiled kernel of rust/fields/src/field_sums);
 - `surface`: the free surface that defines the analysis frame;
 - `accumulate`: both passes over every speed of a dataset;
 - `tensors`: from the sums to the fields on the grid (numpy);

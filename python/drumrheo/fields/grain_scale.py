@@ -1,4 +1,4 @@
-"""`grain_scale_fields`: the entry point of the analysis' fields (PHYSICS.md §4).
+"""`grain_scale_fields`: the entry point of the analysis' fields (docs/physics.md §4).
 
 Sums (`drumrheo.fields.accumulate`), then the fields on the grid (`drumrheo.fields.tensors`).
 """
@@ -25,8 +25,8 @@ from drumrheo.fields.tensors import CONVENTION_FACTOR, fields_table
 
 @dataclass
 class GrainScaleFields:
-    """The fields of every speed (``fields``: one row per speed × cell, DESIGN.md columns) and the
-    per-run sums they were derived from (``sums``)."""
+    """The fields of every speed (``fields``: one row per speed × cell, docs/dataset.md columns)
+    and the per-run sums they were derived from (``sums``)."""
 
     fields: pl.DataFrame
     sums: CellSums
@@ -72,12 +72,13 @@ def grain_scale_fields(
     kernel: str = "native",
     threads: int = 0,
 ) -> GrainScaleFields:
-    """Grain-scale Eulerian fields of every speed of a dataset (PHYSICS.md §4).
+    """Grain-scale Eulerian fields of every speed of a dataset (docs/physics.md §4).
 
     ``cell`` is the cell side in mean diameters; ``strain_rate_convention`` is ``"study"``
     (γ̇ = ½(∇u + ∇uᵀ), |γ̇ᵈ| = |du_x/dz|/2 in simple shear) or ``"jop"`` (no ½); cells with
     ν < ``nu_min`` or fewer than ``min_samples`` grain centres are masked for gradients.
-    ``kernel`` does the row-level work: ``"native"`` (compiled, rust/field_sums.rs; ``threads``
+    ``kernel`` does the row-level work: ``"native"`` (compiled, rust/fields/src/field_sums;
+    ``threads``
     threads, 0 = all cores) or ``"polars"`` (the reference expressions); see :func:`accumulate`.
     """
     if strain_rate_convention not in CONVENTION_FACTOR:

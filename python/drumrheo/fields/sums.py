@@ -72,8 +72,8 @@ RAW_COLUMNS = (
 )  # fmt: skip
 
 
-#: The kernels that compute the raw sums: the compiled one (rust/field_sums.rs) and the polars
-#: reference expressions. They agree to the round-off of the summation order.
+#: The kernels that compute the raw sums: the compiled one (rust/fields/src/field_sums) and the
+#: polars reference expressions. They agree to the round-off of the summation order.
 KERNELS = ("native", "polars")
 
 
@@ -122,7 +122,7 @@ class SpeedInfo:
     max_radius_d: float = float("nan")
     extent_d: float = float("nan")  # max |x|, |y| of the grain centres (d, lab), from pass 1
     # native kernel only: CPU seconds per pass, {"surface"|"fields": {"decode_s", "kernel_s",
-    # "items", "arrow_items"}} (rust/field_sums.rs `PassTiming`)
+    # "items"}} (rust/fields/src/field_sums `PassTiming`)
     timing: dict[str, dict[str, float]] = field(default_factory=dict)
 
     @property

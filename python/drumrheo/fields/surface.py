@@ -1,4 +1,4 @@
-"""The free surface of one speed: the angle α that defines the analysis frame (PHYSICS.md §4).
+"""The free surface of one speed: the angle α that defines the analysis frame (docs/physics.md §4).
 
 The surface pass (columns x, y, radius) gives, per frame, the bed's mass and first moments and,
 per lab cell of side d, the grain area. The bed centroid gives a first estimate of the free

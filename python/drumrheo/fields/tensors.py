@@ -1,4 +1,4 @@
-"""From additive cell sums to fields on the grid (numpy): PHYSICS.md §4 literally.
+"""From additive cell sums to fields on the grid (numpy): docs/physics.md §4 literally.
 
 Input: the per-(run, cell) sums of :mod:`drumrheo.fields.sums`, stacked as dense arrays
 ``[run, ix, iz]`` with a one-cell border (the exact overlaps spill into it). Runs are combined by
@@ -127,7 +127,8 @@ def derive(
     min_samples: float = 1,
     gdot_floor_rel: float = 1e-2,
 ) -> dict[str, np.ndarray]:
-    """Every field of PHYSICS.md §4 on the grid, from summed cell sums over ``n_frames`` frames."""
+    """Every field of docs/physics.md §4 on the grid, from cell sums summed over ``n_frames``
+    frames."""
     if convention not in CONVENTION_FACTOR:
         raise ConfigError(f"strain_rate_convention = {convention!r}: allowed 'study' or 'jop'")
     d = info.mean_diameter
@@ -204,7 +205,7 @@ def fields_of_speed(
 
 def to_table(f: dict[str, np.ndarray], stack: RunStack, info: SpeedInfo, cell: float
              ) -> pl.DataFrame:
-    """One row per cell that holds a grain centre or some overlap, DESIGN.md columns."""
+    """One row per cell that holds a grain centre or some overlap, docs/dataset.md columns."""
     ix, iz = stack.indices()
     keep = (f["n_samples"] > 0) | (f["nu"] > 1e-12)
     cols: dict[str, np.ndarray] = {

@@ -1,4 +1,4 @@
-"""Figures 1–6 of PHYSICS.md §5 (matplotlib, Agg).
+"""Figures 1–6 of docs/physics.md §5 (matplotlib, Agg).
 
 Every figure function takes the analysis results and returns a Figure (never shows it); speeds
 are colour-coded the same way everywhere; the strain-rate convention is written on every axis

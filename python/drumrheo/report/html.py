@@ -82,7 +82,7 @@ td, th {{ border: 1px solid #bbb; padding: 0.25em 0.5em; text-align: right; }}
 img {{ max-width: 100%; }} pre {{ background: #f4f4f4; padding: 0.5em; overflow-x: auto; }}
 </style></head><body>
 <h1>drumrheo — grain-scale rheology report</h1>
-<p>Analysis frame of PHYSICS.md §4: x along the mean free surface pointing downhill, z out of
+<p>Analysis frame of docs/physics.md §4: x along the mean free surface pointing downhill, z out of
 the bed, lengths in mean diameters d, velocities in the drum frame; cells of
 {_fmt(meta.get('cell_d'))} d; ν from {html.escape(str(meta.get('nu_binning', 'exact')))} binning;
 strain-rate convention <b>{html.escape(str(meta.get('strain_rate_convention')))}</b>.

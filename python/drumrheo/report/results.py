@@ -1,5 +1,5 @@
-"""The results directory of `drumrheo analyze` (DESIGN.md "Analysis"): its files, written and
-loaded back.
+"""The results directory of `drumrheo analyze` (docs/dataset.md, "Analysis outputs"): its files,
+written and loaded back.
 
 ```
 RESULTS/fields.parquet     one row per speed × cell, `drumrheo` metadata (GrainScaleFields.write)

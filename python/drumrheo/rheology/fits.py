@@ -1,4 +1,4 @@
-"""Fits of the rheology (PHYSICS.md §5), with bootstrap confidence intervals over runs.
+"""Fits of the rheology (docs/physics.md §5), with bootstrap confidence intervals over runs.
 
 - μ(I) of Jop, Forterre & Pouliquen: μ = μ_s + (μ_2 − μ_s)/(I₀/I + 1), fitted to the invariant
   friction |τ|/P of the valid cells by weighted least squares (weights: grain-centre samples),

@@ -1,4 +1,4 @@
-"""The x = 0 slice (PHYSICS.md §5): surface, flowing layer, linear and exponential fits.
+"""The x = 0 slice (docs/physics.md §5): surface, flowing layer, linear and exponential fits.
 
 Definitions, all on the x = 0 column of cells (centre |x| < d/2 for cells of 1 d) and lengths in d:
 

@@ -8,14 +8,14 @@ The one definition on the Python side (`drumrheo.sim.runner.prepare_output` appl
   the stored config becomes the union (`grow`: speeds in first-seen order, the larger run count),
   so existing runs stay valid and are skipped;
 * ``solver.threads``, ``protocol.checkpoint_s`` and ``preset`` (`IGNORED`): results do not depend
-  on the thread count nor on how often a checkpoint is written (rust/protocol.rs tests that the
-  records are bit-identical), and a preset's name is informational.
+  on the thread count nor on how often a checkpoint is written (rust/run/src/protocol.rs tests that
+  the records are bit-identical), and a preset's name is informational.
 
 Everything else (grains, contact law, step, tolerance, the rest of the protocol, base seed…)
 changes the records, so mixing it into one directory would mix two experiments.
 
-The engine has its own run identity, for a checkpoint (`identity` in rust/protocol.rs): the same
-config with ``solver.threads``, ``drum.rpm``, ``protocol.runs``, ``protocol.checkpoint_s`` and
+The engine has its own run identity, for a checkpoint (`identity` in rust/run/src/protocol.rs): the
+same config with ``solver.threads``, ``drum.rpm``, ``protocol.runs``, ``protocol.checkpoint_s`` and
 ``preset`` blanked, plus the run's rpm, run index, run seed and ``contacts`` setting.
 """
 

@@ -1,6 +1,6 @@
 """One run of a campaign, start to finish: the single-run building block of `drumrheo.sim.ensemble`.
 
-`run_one` runs (or resumes, or skips) one (rpm, run) of the protocol of PHYSICS.md §1 in the
+`run_one` runs (or resumes, or skips) one (rpm, run) of the protocol of docs/physics.md §1 in the
 engine (`drumrheo._core.run_protocol`, GIL released while stepping) and writes the run manifest
 (`drumrheo.data.paths.manifest_path`) last, atomically, once every Parquet part of the run is in
 place. The manifest's ``"complete": true`` is what every reader trusts, so a run killed at any

@@ -1,5 +1,5 @@
-//! One run of the protocol of PHYSICS.md §1, start to finish, streamed to the dataset of
-//! DESIGN.md ("Dataset"): settle → transient turns → `n_frames` frames over one turn.
+//! One run of the protocol of docs/physics.md §1, start to finish, streamed to the dataset of
+//! docs/dataset.md: settle → transient turns → `n_frames` frames over one turn.
 //!
 //! The run is a small state machine whose whole position (phase, frame, part, statistics
 //! accumulators, the stats rows of the open part, totals) lives in [`Position`], so that a
@@ -43,7 +43,7 @@ use crate::recorder::{
 use crate::state_file;
 use drumrheo_engine::{ContactRecords, GrainRecords, StepStats, World};
 
-/// Version of the dataset schema this engine writes (DESIGN.md `schema_version`).
+/// Version of the dataset schema this engine writes (docs/dataset.md `schema_version`).
 pub const SCHEMA_VERSION: u32 = 1;
 
 const CHECKPOINT_MAGIC: &[u8; 16] = b"DRUMRHEO-CKPT-01";
@@ -451,7 +451,7 @@ fn identity(spec: &RunSpec) -> Identity {
     }
 }
 
-/// The `drumrheo` key-value metadata of every file of a run (DESIGN.md).
+/// The `drumrheo` key-value metadata of every file of a run (docs/dataset.md).
 pub fn run_metadata(spec: &RunSpec, world: &World) -> Result<String, ConfigError> {
     let plan = Plan::new(spec)?;
     let c = &spec.config;

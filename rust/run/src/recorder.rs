@@ -1,4 +1,4 @@
-//! Parquet sinks: the engine's side of the dataset contract (DESIGN.md, "Dataset").
+//! Parquet sinks: the engine's side of the dataset contract (docs/dataset.md).
 //!
 //! One [`ParquetSink`] writes one part file of one table (`grains`, `contacts` or `stats`) of one
 //! run. Three properties matter more than anything else here:
@@ -64,7 +64,7 @@ use parquet::file::metadata::KeyValue;
 use parquet::file::properties::{EnabledStatistics, WriterProperties, WriterVersion};
 use parquet::schema::types::ColumnPath;
 
-/// Key of the key-value metadata entry that carries the run description (DESIGN.md).
+/// Key of the key-value metadata entry that carries the run description (docs/dataset.md).
 pub const METADATA_KEY: &str = "drumrheo";
 
 /// Pinned `created_by`: the parquet crate's default names its own version, which would make files
@@ -119,7 +119,7 @@ impl Table {
         }
     }
 
-    /// The Arrow schema of the table, exactly as DESIGN.md lists it; every column non-nullable.
+    /// The Arrow schema of the table, exactly as docs/dataset.md lists it; every column non-nullable.
     pub fn schema(self) -> SchemaRef {
         let fields: Vec<Field> = self
             .columns()
@@ -196,7 +196,7 @@ impl Table {
 
 /// One recorded frame of the grains, structure of arrays; index = grain id.
 #[derive(Debug, Clone, Copy)]
-/// Units and frames as in DESIGN.md's `grains` table (lab frame, SI, per unit thickness).
+/// Units and frames as in docs/dataset.md's `grains` table (lab frame, SI, per unit thickness).
 pub struct GrainColumns<'a> {
     /// m; stored as f32.
     pub radius: &'a [f64],
@@ -233,11 +233,11 @@ pub struct ContactColumns<'a> {
     pub cx: &'a [f64],
     /// Contact point, m.
     pub cy: &'a [f64],
-    /// Unit normal, from j into i (PHYSICS.md §2.2).
+    /// Unit normal, from j into i (docs/physics.md §2.2).
     pub nx: &'a [f64],
     /// Unit normal.
     pub ny: &'a [f64],
-    /// Gap, m (PHYSICS.md §2.2; negative: overlap).
+    /// Gap, m (docs/physics.md §2.2; negative: overlap).
     pub gap: &'a [f64],
     /// Normal force on i, N per unit thickness (R_n / h, converted by the caller).
     pub rn: &'a [f64],
@@ -260,15 +260,15 @@ pub struct StatsRow {
     pub phase: &'static str,
     /// J per unit thickness.
     pub kinetic_energy: f64,
-    /// Active contacts, g(q̃) ≤ 0 (PHYSICS.md §2.7).
+    /// Active contacts, g(q̃) ≤ 0 (docs/physics.md §2.7).
     pub active_contacts: u32,
-    /// Candidate pairs from the broad phase (PHYSICS.md §2.7).
+    /// Candidate pairs from the broad phase (docs/physics.md §2.7).
     pub candidate_contacts: u32,
     /// NLGS sweeps per step, mean.
     pub sweeps_mean: f64,
     /// NLGS sweeps per step, maximum.
     pub sweeps_max: u32,
-    /// Steps whose NLGS stopped without converging (PHYSICS.md §2.6).
+    /// Steps whose NLGS stopped without converging (docs/physics.md §2.6).
     pub unconverged_steps: u32,
     /// Largest overlap, in mean diameters.
     pub max_overlap_d: f64,
@@ -1101,7 +1101,7 @@ mod tests {
         }
     }
 
-    /// Owned grain columns resembling the `paper` setup (PHYSICS.md): 7183 disks, diameters
+    /// Owned grain columns resembling the `paper` setup (docs/physics.md): 7183 disks, diameters
     /// uniform in [3.0, 3.6] mm, a jittered triangular packing filling the lower half of a
     /// 0.225 m drum, velocities of a 6 rpm rigid rotation plus 1 cm/s noise, contact moments of
     /// the order of a grain weight times a radius.
