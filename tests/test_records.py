@@ -387,7 +387,9 @@ def test_info_of_a_recorded_run(recorded: tuple[Path, dict[str, Any], dict]) -> 
     out, _, _ = recorded
     proc = cli("info", out)
     assert proc.returncode == 0, proc.stderr
-    assert "1 complete of 1" in proc.stdout and "rpm 24" in proc.stdout
+    # The fixture runs run 0 only of a campaign whose config.toml plans protocol.runs = 2.
+    assert "1 complete of 2" in proc.stdout, proc.stdout
+    assert "rpm 24: 1 complete run(s), missing: 1" in proc.stdout, proc.stdout
     assert "grains" in proc.stdout and "1,200 rows" in proc.stdout
 
 

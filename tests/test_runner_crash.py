@@ -23,6 +23,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from drumrheo.config import load_config, run_seed
+from drumrheo.data.dataset import open_dataset
 from drumrheo.data.info import dataset_info
 from drumrheo.data.paths import checkpoint_path, manifest_path, part_name, run_dir
 from drumrheo.errors import DatasetError
@@ -101,8 +102,11 @@ def wait_for(child: subprocess.Popen[str], phase: str, frames: int) -> dict[str,
 
 def assert_nothing_complete(out: Path) -> None:
     assert not manifest_path(out, RPM, 0).exists()
-    with pytest.raises(DatasetError, match=r"no complete runs|no grains files"):
-        dataset_info(out)
+    with warnings.catch_warnings(), pytest.raises(
+            DatasetError, match=r"no complete runs|no grains files"):
+        warnings.simplefilter("ignore")  # the skipped incomplete run is warned about first
+        open_dataset(out)
+    assert dataset_info(out)["runs_complete"] == 0  # info lists the run as in flight instead
     # Whatever carries a final name is a whole, readable Parquet file (closed parts only).
     for f in out.rglob("*.parquet"):
         assert pq.ParquetFile(f).metadata.num_rows > 0
