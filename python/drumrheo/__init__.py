@@ -7,9 +7,7 @@ the CLI start fast and work on data from any engine that writes the schema.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
-
+from drumrheo._lazy import lazy_getattr
 from drumrheo.errors import (
     ConfigError,
     DatasetError,
@@ -44,8 +42,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'drumrheo' has no attribute {name!r}")
-    return getattr(importlib.import_module(module), name)
+__getattr__ = lazy_getattr(__name__, _LAZY)

@@ -3,8 +3,9 @@ with bootstrap confidence intervals over runs (`fits`)."""
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from drumrheo._lazy import lazy_getattr
 
 if TYPE_CHECKING:
     from drumrheo.rheology.fits import N_BOOT, jop_mu, rheology_fits
@@ -24,8 +25,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    return getattr(importlib.import_module(module), name)
+__getattr__ = lazy_getattr(__name__, _EXPORTS)
