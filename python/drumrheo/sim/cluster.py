@@ -12,6 +12,7 @@ cleanly instead (`drumrheo.sim.ensemble`).
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import signal
@@ -113,6 +114,11 @@ def connect(
             )
         kwargs["scheduler_file"] = str(path)
         what = f"the Dask cluster of {path}"
+    # A Client that failed to connect earlier in this process is left to the garbage collector;
+    # if its __del__ runs inside the new Client's loop start-up, distributed's LoopRunner waits on
+    # itself forever (seen in the test suite: Client.__init__ → LoopRunner.start → GC →
+    # Client.__del__ → LoopRunner.stop). Collect such leftovers first, outside that start-up.
+    gc.collect()
     try:
         client = Client(**kwargs)
     except Exception as err:  # refused, timed out, TLS mismatch (a TypeError in Dask): one line
