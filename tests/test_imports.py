@@ -191,7 +191,8 @@ def test_the_analysis_never_needs_the_engine() -> None:
             assert "drumrheo._core" not in imports, f"{module} imports drumrheo._core"
         if _in(module, "drumrheo.data"):
             other = {m for m in imports if m.startswith("drumrheo.")
-                     and not _in(m, "drumrheo.data", "drumrheo.errors")}
+                     # _lazy: the packages' lazy re-export helper, which imports nothing of ours
+                     and not _in(m, "drumrheo.data", "drumrheo.errors", "drumrheo._lazy")}
             assert not other, f"{module} imports {sorted(other)}"
 
 
