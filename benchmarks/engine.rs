@@ -10,6 +10,8 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
+use drumrheo_engine::solver::QuadDefinition;
+use drumrheo_engine::world::{SweepOptions, SweepOrder};
 use drumrheo_engine::World;
 use drumrheo_run::packing::{build_world, settle};
 use drumrheo_run::{state_file, DrumConfig};
@@ -46,10 +48,16 @@ fn config_for(mode: &str) -> DrumConfig {
     c.validated().unwrap()
 }
 
-fn prepared(mode: &str, config: &DrumConfig, spinup: f64) -> World {
+/// The settled and spun-up world, from the cache if there. `prep_checks` (0: the mode's own) caps
+/// the solver during settling and spin-up, so a state can be prepared with converged steps.
+fn prepared(mode: &str, config: &DrumConfig, spinup: f64, prep_checks: u32) -> World {
     let dir = PathBuf::from("benchmarks/out");
     std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join(format!("engine-{mode}-spinup{spinup}.state"));
+    let name = match prep_checks {
+        0 => format!("engine-{mode}-spinup{spinup}.state"),
+        m => format!("engine-{mode}-spinup{spinup}-prepchecks{m}.state"),
+    };
+    let path = dir.join(name);
     if let Ok(bytes) = std::fs::read(&path) {
         if let Ok(w) = state_file::restore(&bytes) {
             eprintln!("restored {}", path.display());
@@ -58,6 +66,9 @@ fn prepared(mode: &str, config: &DrumConfig, spinup: f64) -> World {
     }
     let t0 = Instant::now();
     let mut w = build_world(config, 1).unwrap();
+    if prep_checks > 0 {
+        w.params.max_checks = prep_checks;
+    }
     let s = settle(&mut w, config, |_| true).unwrap();
     eprintln!(
         "settled {} grains in {:.2} s simulated ({:.0} s wall), settled = {}",
@@ -85,6 +96,7 @@ fn prepared(mode: &str, config: &DrumConfig, spinup: f64) -> World {
         "spun up {spinup} s in {:.0} s wall",
         t1.elapsed().as_secs_f64()
     );
+    w.params.max_checks = config.solver.max_checks;
     std::fs::write(&path, state_file::save(&w)).unwrap();
     w
 }
@@ -97,10 +109,20 @@ fn main() {
     if args.iter().any(|a| a == "--help" || a == "-h") {
         println!(
             "cargo bench --bench engine -- [quick|quickp|lmgc|paper]... \
-             [--seconds S (0.5) | --steps N] [--spinup S (1)]"
+             [--seconds S (0.5) | --steps N] [--spinup S (1)] \
+             [--order bottomup|topdown|shuffled] [--streams K] [--walls-last] [--cold] \
+             [--quad after|lmgc90] [--max-checks M] [--relax W] [--trace] \
+             [--prep-max-checks M]"
         );
         return;
     }
+    let text = |flag: &str| {
+        args.iter()
+            .position(|a| a == flag)
+            .and_then(|k| args.get(k + 1))
+            .map(String::as_str)
+    };
+    let has = |flag: &str| args.iter().any(|a| a == flag);
     let value = |flag: &str, default: f64| {
         args.iter()
             .position(|a| a == flag)
@@ -124,7 +146,33 @@ fn main() {
     let spinup = value("--spinup", 1.0);
     for mode in modes {
         let config = config_for(mode);
-        let mut w = prepared(mode, &config, spinup);
+        let prep_checks = value("--prep-max-checks", 0.0) as u32;
+        let mut w = prepared(mode, &config, spinup, prep_checks);
+        let defaults = SweepOptions::default();
+        let options = SweepOptions {
+            order: match text("--order") {
+                Some("topdown") => SweepOrder::TopDown,
+                Some("shuffled") => SweepOrder::Shuffled,
+                Some("bottomup") | None => SweepOrder::BottomUp,
+                Some(other) => panic!("--order {other}: bottomup, topdown or shuffled"),
+            },
+            streams: value("--streams", defaults.streams as f64) as u32,
+            walls_last: has("--walls-last"),
+            warm_start: !has("--cold"),
+            quad: match text("--quad") {
+                Some("lmgc90") => QuadDefinition::Lmgc90,
+                Some("after") | None => QuadDefinition::AfterSolve,
+                Some(other) => panic!("--quad {other}: after or lmgc90"),
+            },
+        };
+        w.set_sweep_options(options);
+        w.params.max_checks = value("--max-checks", w.params.max_checks as f64) as u32;
+        w.params.relaxation = value("--relax", w.params.relaxation);
+        let trace = has("--trace");
+        eprintln!(
+            "{options:?}, max_checks {}, relaxation {}",
+            w.params.max_checks, w.params.relaxation
+        );
         let steps = match value("--steps", 0.0) {
             n if n > 0.0 => n as u64,
             _ => (seconds / config.solver.dt).round() as u64,
@@ -132,6 +180,7 @@ fn main() {
         let seconds = steps as f64 * config.solver.dt;
         let (mut sweeps, mut active, mut updates, mut unconverged) = (0u64, 0u64, 0f64, 0u64);
         let mut overlaps: Vec<f64> = Vec::new();
+        let mut no_impulse = 0u64;
         let solve_before = w.stage_times().solve;
         let t0 = Instant::now();
         for k in 0..steps {
@@ -140,10 +189,17 @@ fn main() {
             active += s.active_contacts as u64;
             updates += s.sweeps as f64 * s.active_contacts as f64;
             unconverged += u64::from(!s.converged);
+            if trace {
+                eprintln!(
+                    "step {k}: sweeps {} converged {} QuadDV {:.3} QuadDVR {:.3} MeanDVoR {:.3}",
+                    s.sweeps, s.converged, s.quad_dv, s.quad_dvr, s.mean_dv_or
+                );
+            }
             // Every 10th step is plenty for the distribution and keeps RSS the engine's own.
             if k % 10 != 0 {
                 continue;
             }
+            no_impulse += w.contacts().r_n.iter().filter(|&&r| r == 0.0).count() as u64;
             let d = w.params.mean_diameter;
             overlaps.extend(w.contacts().gap.iter().map(|g| (-g).max(0.0) / d * 100.0));
         }
@@ -167,7 +223,7 @@ fn main() {
             config.solver.dt,
             config.solver.tol,
             config.solver.check_every,
-            config.solver.check_every * config.solver.max_checks,
+            w.params.check_every * w.params.max_checks,
             steps
         );
         println!("wall seconds per simulated second : {per_sim_s:.1}");
@@ -184,6 +240,10 @@ fn main() {
         );
         println!("unconverged steps                 : {unconverged} of {steps}");
         println!("overlap % d mean / p99 / max      : {mean_ov:.3} / {p99:.3} / {max_ov:.3}");
+        println!(
+            "active contacts without impulse   : {:.1} %",
+            100.0 * no_impulse as f64 / overlaps.len().max(1) as f64
+        );
         println!(
             "surface angle                     : {:.1}°",
             w.surface_angle_deg()

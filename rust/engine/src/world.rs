@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::broad_phase::CellGrid;
 use crate::grains::GrainSet;
-use crate::solver::{self, BodyVel, Criteria, SolverContact, SolverSettings};
+use crate::solver::{self, BodyVel, Criteria, QuadDefinition, SolverContact, SolverSettings};
 use crate::walls::{Drum, Partner, Segment};
 
 /// Numbers the step needs, resolved from a `DrumConfig` by `drumrheo-run` (or set directly by
@@ -51,6 +51,44 @@ impl EngineParams {
             check_every: self.check_every,
             max_checks: self.max_checks,
             relaxation: self.relaxation,
+            quad: QuadDefinition::default(),
+        }
+    }
+}
+
+/// Direction of the sweep through the spatial slot order (docs/physics.md §2.7).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum SweepOrder {
+    /// Pairs in (i, j) slot order: slots follow the broad-phase cells, rows bottom-up.
+    #[default]
+    BottomUp,
+    /// The reverse: top row first.
+    TopDown,
+    /// A fresh permutation every step, from a hash of the step number.
+    Shuffled,
+}
+
+/// Solver choices that change the bits of a run (not the law or the tolerance).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SweepOptions {
+    pub order: SweepOrder,
+    /// Interleaved streams the ordered pair list is dealt into (1 = none).
+    pub streams: u32,
+    /// Wall contacts after the grain pairs instead of before.
+    pub walls_last: bool,
+    /// Start each step from the impulses the same contacts had at the end of the last one.
+    pub warm_start: bool,
+    pub quad: QuadDefinition,
+}
+
+impl Default for SweepOptions {
+    fn default() -> Self {
+        Self {
+            order: SweepOrder::BottomUp,
+            streams: 16,
+            walls_last: false,
+            warm_start: true,
+            quad: QuadDefinition::AfterSolve,
         }
     }
 }
@@ -128,6 +166,17 @@ impl ContactSet {
     pub fn is_empty(&self) -> bool {
         self.slot_i.is_empty()
     }
+    /// Applies `f` to every per-contact column that `prepare_contacts` fills.
+    fn each_column(&mut self, mut f: impl FnMut(&mut dyn ColumnOps)) {
+        f(&mut self.slot_i);
+        f(&mut self.partner);
+        f(&mut self.cx);
+        f(&mut self.cy);
+        f(&mut self.nx);
+        f(&mut self.ny);
+        f(&mut self.gap);
+    }
+
     fn clear(&mut self) {
         self.slot_i.clear();
         self.partner.clear();
@@ -138,6 +187,21 @@ impl ContactSet {
         self.gap.clear();
         self.r_n.clear();
         self.r_t.clear();
+    }
+}
+
+/// Reordering of one column of the contact set.
+trait ColumnOps {
+    fn rotate_left(&mut self, k: usize);
+    fn reverse_prefix(&mut self, k: usize);
+}
+
+impl<T> ColumnOps for Vec<T> {
+    fn rotate_left(&mut self, k: usize) {
+        self.as_mut_slice().rotate_left(k);
+    }
+    fn reverse_prefix(&mut self, k: usize) {
+        self[..k].reverse();
     }
 }
 
@@ -156,6 +220,7 @@ pub struct World {
     solver_contacts: Vec<SolverContact>,
     solver_workspace: solver::Workspace,
     solver_path: SolverPath,
+    sweep: SweepOptions,
     bodies: Vec<BodyVel>,
     grid: CellGrid,
     pairs: Vec<(u32, u32)>,
@@ -194,6 +259,7 @@ impl World {
             solver_contacts: Vec::new(),
             solver_workspace: solver::Workspace::default(),
             solver_path: SolverPath::default(),
+            sweep: SweepOptions::default(),
             bodies: Vec::new(),
             grid: CellGrid::default(),
             pairs: Vec::new(),
@@ -225,6 +291,14 @@ impl World {
 
     pub fn set_solver_path(&mut self, path: SolverPath) {
         self.solver_path = path;
+    }
+
+    pub fn set_sweep_options(&mut self, options: SweepOptions) {
+        self.sweep = options;
+    }
+
+    pub fn sweep_options(&self) -> SweepOptions {
+        self.sweep
     }
 
     pub fn step_count(&self) -> u64 {
@@ -270,7 +344,8 @@ impl World {
         self.prepare_contacts();
         self.warm_start();
         let t2 = Instant::now();
-        let settings = self.params.solver_settings();
+        let mut settings = self.params.solver_settings();
+        settings.quad = self.sweep.quad;
         let report = match self.solver_path {
             SolverPath::Fastest => solver::solve(
                 &mut self.solver_contacts,
@@ -342,7 +417,26 @@ impl World {
             Some(pool) => pool.install(|| grid.candidate_pairs(x, y, r, alert, true, pairs)),
             None => grid.candidate_pairs(x, y, r, alert, false, pairs),
         }
+        self.order_pairs();
         self.interleave_pairs();
+    }
+
+    fn order_pairs(&mut self) {
+        match self.sweep.order {
+            SweepOrder::BottomUp => {}
+            SweepOrder::TopDown => self.pairs.reverse(),
+            SweepOrder::Shuffled => {
+                let mut z = self.step.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0x5851_F42D_4C95_7F2D;
+                for k in (1..self.pairs.len()).rev() {
+                    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+                    let mut x = z;
+                    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+                    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+                    x ^= x >> 31;
+                    self.pairs.swap(k, (x % (k as u64 + 1)) as usize);
+                }
+            }
+        }
     }
 
     /// Deals the (i, j)-sorted pairs into `SWEEP_STREAMS` interleaved streams: pair k of the
@@ -355,12 +449,15 @@ impl World {
     /// contact update and more were no faster, with the sweeps per step and the surface
     /// statistics unchanged (measured: see benchmarks/README.md, "Sweep order").
     fn interleave_pairs(&mut self) {
-        const SWEEP_STREAMS: usize = 16;
+        let streams = self.sweep.streams.max(1) as usize;
+        if streams == 1 {
+            return;
+        }
         let n = self.pairs.len();
-        let len = n.div_ceil(SWEEP_STREAMS);
+        let len = n.div_ceil(streams);
         self.pair_scratch.clear();
         for k in 0..len {
-            for s in 0..SWEEP_STREAMS {
+            for s in 0..streams {
                 if let Some(&p) = self.pairs.get(s * len + k) {
                     self.pair_scratch.push(p);
                 }
@@ -370,6 +467,9 @@ impl World {
     }
 
     fn warm_impulse(&self, k: u64) -> (f64, f64) {
+        if !self.sweep.warm_start {
+            return (0.0, 0.0);
+        }
         match self.cache.binary_search_by_key(&k, |e| e.0) {
             Ok(pos) => (self.cache[pos].1, self.cache[pos].2),
             Err(_) => (0.0, 0.0),
@@ -448,6 +548,7 @@ impl World {
                 self.contacts.gap.push(gap);
             }
         }
+        let n_walls = self.solver_contacts.len();
         for &(i, j) in &self.pairs {
             let (iu, ju) = (i as usize, j as usize);
             let (dx, dy) = (
@@ -497,6 +598,15 @@ impl World {
         }
         self.stats.candidate_contacts = candidates;
         self.wall_scratch = walls;
+        // Wall contacts were made in ascending slot order, in front of the pairs.
+        if self.sweep.order == SweepOrder::TopDown {
+            self.solver_contacts[..n_walls].reverse();
+            self.contacts.each_column(|c| c.reverse_prefix(n_walls));
+        }
+        if self.sweep.walls_last {
+            self.solver_contacts.rotate_left(n_walls);
+            self.contacts.each_column(|c| c.rotate_left(n_walls));
+        }
     }
 
     fn warm_start(&mut self) {

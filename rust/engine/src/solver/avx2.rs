@@ -3,7 +3,7 @@
 //! of the same contact order on any machine.
 
 use super::blocks::{AlignedBody, ContactBlock, LANES};
-use super::criteria::Sums;
+use super::criteria::{QuadDefinition, Sums};
 use super::lanes::F64x4;
 use super::update::{update, BodyLanes, ContactLanes};
 
@@ -15,6 +15,7 @@ pub(super) unsafe fn sweep<const CHECK: bool>(
     blocks: &mut [ContactBlock],
     bodies: &mut [AlignedBody],
     relaxation: f64,
+    quad: QuadDefinition,
 ) -> Sums {
     let base = bodies.as_mut_ptr();
     let mut sums = Sums::default();
@@ -26,8 +27,14 @@ pub(super) unsafe fn sweep<const CHECK: bool>(
         let pj = b.j.map(|k| unsafe { base.add(k as usize) });
         let mut bi = gather(pi.map(|p| unsafe { &(*p).0 }));
         let mut bj = gather(pj.map(|p| unsafe { &(*p).0 }));
-        let (r_n, r_t) =
-            update::<F64x4, CHECK>(&contact_lanes(b), &mut bi, &mut bj, relaxation, &mut sums);
+        let (r_n, r_t) = update::<F64x4, CHECK>(
+            &contact_lanes(b),
+            &mut bi,
+            &mut bj,
+            relaxation,
+            quad,
+            &mut sums,
+        );
         r_n.store(&mut b.r_n);
         r_t.store(&mut b.r_t);
         // Walls and the sink, which lanes may share, come out unchanged: the store order does

@@ -18,6 +18,18 @@ impl Criteria {
     }
 }
 
+/// How the `Quad` sums weigh a contact (docs/physics.md §2.6).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum QuadDefinition {
+    /// WR, r after the contact's solve; N = every active contact.
+    #[default]
+    AfterSolve,
+    /// LMGC90's `solve_nlgs` (i_check): r = (r_old + r_new)/2 in DVDVRR and DVoR, WRR and WRWR
+    /// the mean of their values before and after the solve, N = the contacts whose mean impulse
+    /// is not zero (`Nactif = nb_CDAN − Nvnish`).
+    Lmgc90,
+}
+
 /// Sums over the contacts of one checking sweep.
 #[derive(Default, Clone, Copy)]
 pub(super) struct Sums {
@@ -26,6 +38,8 @@ pub(super) struct Sums {
     du2: f64,
     du2r2: f64,
     rdu: f64,
+    /// Contacts counted in N (only used by [`QuadDefinition::Lmgc90`]).
+    counted: f64,
 }
 
 impl Sums {
@@ -39,9 +53,10 @@ impl Sums {
         du2: L,
         du2r2: L,
         rdu: L,
+        counted: L,
     ) {
         let (wr2, wrr, du2) = (wr2.to_array(), wrr.to_array(), du2.to_array());
-        let (du2r2, rdu) = (du2r2.to_array(), rdu.to_array());
+        let (du2r2, rdu, counted) = (du2r2.to_array(), rdu.to_array(), counted.to_array());
         let lanes = wr2.as_ref().len();
         for k in 0..lanes {
             self.wr2 += wr2.as_ref()[k];
@@ -49,12 +64,17 @@ impl Sums {
             self.du2 += du2.as_ref()[k];
             self.du2r2 += du2r2.as_ref()[k];
             self.rdu += rdu.as_ref()[k];
+            self.counted += counted.as_ref()[k];
         }
     }
 }
 
-fn criteria(s: &Sums, n: usize, tol: f64) -> Criteria {
-    let n = n as f64;
+fn criteria(s: &Sums, n: usize, settings: &SolverSettings) -> Criteria {
+    let tol = settings.tol;
+    let n = match settings.quad {
+        QuadDefinition::AfterSolve => n as f64,
+        QuadDefinition::Lmgc90 => s.counted.max(1.0),
+    };
     if s.wrr <= 0.0 {
         // No impulse anywhere: converged iff nothing moved in the last sweep.
         let v = if s.du2 == 0.0 { 0.0 } else { f64::INFINITY };
@@ -87,7 +107,7 @@ pub(super) fn iterate(
         for k in 1..=every {
             sweeps += 1;
             if k == every {
-                last = criteria(&sweep(true), n, settings.tol);
+                last = criteria(&sweep(true), n, settings);
             } else {
                 sweep(false);
             }

@@ -31,7 +31,7 @@ mod tests;
 mod update;
 
 pub use blocks::Workspace;
-pub use criteria::Criteria;
+pub use criteria::{Criteria, QuadDefinition};
 pub use scalar::reference_sweep;
 
 /// One active contact as the solver sees it.
@@ -71,6 +71,7 @@ pub struct SolverSettings {
     pub check_every: u32,
     pub max_checks: u32,
     pub relaxation: f64,
+    pub quad: QuadDefinition,
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -105,7 +106,7 @@ pub fn solve(
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         workspace.pack(contacts, bodies);
-        let relaxation = settings.relaxation;
+        let (relaxation, quad) = (settings.relaxation, settings.quad);
         let Workspace {
             blocks,
             bodies: packed,
@@ -114,9 +115,9 @@ pub fn solve(
         // SAFETY: AVX2 was detected just above, and `pack` checked every body index.
         let report = criteria::iterate(contacts.len(), settings, |check| unsafe {
             if check {
-                avx2::sweep::<true>(blocks, packed, relaxation)
+                avx2::sweep::<true>(blocks, packed, relaxation, quad)
             } else {
-                avx2::sweep::<false>(blocks, packed, relaxation)
+                avx2::sweep::<false>(blocks, packed, relaxation, quad)
             }
         });
         workspace.unpack(contacts, bodies);
@@ -135,12 +136,12 @@ pub fn solve_scalar(
     if contacts.is_empty() {
         return NOTHING_TO_SOLVE;
     }
-    let relaxation = settings.relaxation;
+    let (relaxation, quad) = (settings.relaxation, settings.quad);
     criteria::iterate(contacts.len(), settings, |check| {
         if check {
-            scalar::sweep::<true>(contacts, bodies, relaxation)
+            scalar::sweep::<true>(contacts, bodies, relaxation, quad)
         } else {
-            scalar::sweep::<false>(contacts, bodies, relaxation)
+            scalar::sweep::<false>(contacts, bodies, relaxation, quad)
         }
     })
 }

@@ -2,7 +2,7 @@
 //! and the yardstick of the blocked one; [`reference_sweep`] spells the same step out from the
 //! specification, to test the lane-generic update against.
 
-use super::criteria::Sums;
+use super::criteria::{QuadDefinition, Sums};
 use super::law::{rst_clb, LocalProblem};
 use super::update::{update, BodyLanes, ContactLanes};
 use super::{BodyVel, SolverContact};
@@ -14,13 +14,20 @@ pub(super) fn sweep<const CHECK: bool>(
     contacts: &mut [SolverContact],
     bodies: &mut [BodyVel],
     relaxation: f64,
+    quad: QuadDefinition,
 ) -> Sums {
     let mut sums = Sums::default();
     for c in contacts.iter_mut() {
         let (i, j) = (c.i as usize, c.j as usize);
         let (mut bi, mut bj) = (body_lanes(bodies[i]), body_lanes(bodies[j]));
-        let (r_n, r_t) =
-            update::<f64, CHECK>(&contact_lanes(c), &mut bi, &mut bj, relaxation, &mut sums);
+        let (r_n, r_t) = update::<f64, CHECK>(
+            &contact_lanes(c),
+            &mut bi,
+            &mut bj,
+            relaxation,
+            quad,
+            &mut sums,
+        );
         c.r_n = r_n;
         c.r_t = r_t;
         bodies[i] = [bi.vx, bi.vy, bi.omega, bi.pad];

@@ -84,9 +84,9 @@ fn scalar_sweep_is_bit_identical_to_reference_sweep() {
         let (mut c2, mut b2) = (contacts, bodies);
         for k in 0..50 {
             if k % 2 == 0 {
-                sweep::<false>(&mut c1, &mut b1, relaxation);
+                sweep::<false>(&mut c1, &mut b1, relaxation, QuadDefinition::AfterSolve);
             } else {
-                sweep::<true>(&mut c1, &mut b1, relaxation);
+                sweep::<true>(&mut c1, &mut b1, relaxation, QuadDefinition::Lmgc90);
             }
             reference_sweep(&mut c2, &mut b2, relaxation);
         }
@@ -175,7 +175,12 @@ fn random_bed(n: usize, n_contacts: usize, seed: u64) -> (Vec<SolverContact>, Ve
 
 #[test]
 fn blocked_solve_is_bit_identical_to_scalar_solve() {
-    for (seed, relaxation) in [(1, 1.0), (2, 1.0), (3, 0.7)] {
+    let cases = [
+        (1, 1.0, QuadDefinition::AfterSolve),
+        (2, 1.0, QuadDefinition::Lmgc90),
+        (3, 0.7, QuadDefinition::AfterSolve),
+    ];
+    for (seed, relaxation, quad) in cases {
         let (mut c1, mut b1) = random_bed(300, 700, seed);
         let (mut c2, mut b2) = (c1.clone(), b1.clone());
         let settings = SolverSettings {
@@ -183,6 +188,7 @@ fn blocked_solve_is_bit_identical_to_scalar_solve() {
             check_every: 3,
             max_checks: 40,
             relaxation,
+            quad,
         };
         let mut workspace = Workspace::default();
         let blocked = solve(&mut c1, &mut b1, &settings, &mut workspace);
@@ -241,6 +247,7 @@ fn converged_solution_satisfies_signorini_and_coulomb() {
         check_every: 5,
         max_checks: 2000,
         relaxation: 1.0,
+        quad: QuadDefinition::AfterSolve,
     };
     let report = solve(&mut c, &mut b, &settings, &mut Workspace::default());
     assert!(report.converged, "{report:?}");

@@ -2,7 +2,7 @@
 //! apply the law, write the impulse change back to both bodies (docs/physics.md §2.2, §2.5).
 //! The scalar sweep calls it for one contact, the blocked sweep for four lanes at once.
 
-use super::criteria::Sums;
+use super::criteria::{QuadDefinition, Sums};
 use super::lanes::Lane;
 use super::law::{rst_clb, LocalProblem};
 
@@ -44,6 +44,7 @@ pub(super) fn update<L: Lane, const CHECK: bool>(
     bi: &mut BodyLanes<L>,
     bj: &mut BodyLanes<L>,
     relaxation: f64,
+    quad: QuadDefinition,
     sums: &mut Sums,
 ) -> (L, L) {
     let dvx = bi.vx - bj.vx;
@@ -72,15 +73,35 @@ pub(super) fn update<L: Lane, const CHECK: bool>(
         // ΔU = W_αα Δr_α: how much this solve moved the contact's local velocity, as in
         // LMGC90's `Quad` check (the velocity just before the solve was U_f + W r_old).
         let (du_n, du_t) = (c.w_nn * d_n, w_tt * d_t);
-        let (wr_n, wr_t) = (c.w_nn * r_n, w_tt * r_t);
         let du2 = du_n * du_n + du_t * du_t;
-        sums.add_in_contact_order(
-            wr_n * wr_n + wr_t * wr_t,
-            wr_n * r_n + wr_t * r_t,
-            du2,
-            du2 * (r_n * r_n + r_t * r_t),
-            r_n * du_n + r_t * du_t,
-        );
+        match quad {
+            QuadDefinition::AfterSolve => {
+                let (wr_n, wr_t) = (c.w_nn * r_n, w_tt * r_t);
+                sums.add_in_contact_order(
+                    wr_n * wr_n + wr_t * wr_t,
+                    wr_n * r_n + wr_t * r_t,
+                    du2,
+                    du2 * (r_n * r_n + r_t * r_t),
+                    r_n * du_n + r_t * du_t,
+                    L::splat(0.0),
+                );
+            }
+            QuadDefinition::Lmgc90 => {
+                let half = L::splat(0.5);
+                let (m_n, m_t) = (half * (r_n + c.r_n), half * (r_t + c.r_t));
+                let (wr_n, wr_t) = (c.w_nn * r_n, w_tt * r_t);
+                let (wo_n, wo_t) = (c.w_nn * c.r_n, w_tt * c.r_t);
+                let m2 = m_n * m_n + m_t * m_t;
+                sums.add_in_contact_order(
+                    half * ((wr_n * wr_n + wr_t * wr_t) + (wo_n * wo_n + wo_t * wo_t)),
+                    half * ((wr_n * r_n + wr_t * r_t) + (wo_n * c.r_n + wo_t * c.r_t)),
+                    du2,
+                    du2 * m2,
+                    m_n * du_n + m_t * du_t,
+                    L::splat(1.0).masked(m2.gt(L::splat(0.0))),
+                );
+            }
+        }
     }
     (r_n, r_t)
 }
