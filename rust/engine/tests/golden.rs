@@ -6,7 +6,8 @@
 //! If you change the dynamics on purpose, update `GOLDEN_HASH` and say why in the commit.
 
 use drumrheo_engine::grains::GrainSet;
-use drumrheo_engine::world::SolverPath;
+use drumrheo_engine::solver::QuadDefinition;
+use drumrheo_engine::world::{SolverPath, SweepOptions, SweepOrder};
 use drumrheo_engine::{EngineParams, World};
 
 const GOLDEN_HASH: u64 = 0x00f9_3468_2b35_26b1;
@@ -92,8 +93,13 @@ impl Fnv1a {
 /// Steps the scene and hashes the state in slot order (slots are part of the state: the sweep
 /// order follows them) and the last step's impulses in solver order.
 fn stepped_hash(threads: u32, path: SolverPath) -> u64 {
+    stepped_hash_with(threads, path, SweepOptions::default())
+}
+
+fn stepped_hash_with(threads: u32, path: SolverPath, options: SweepOptions) -> u64 {
     let mut world = scene(threads);
     world.set_solver_path(path);
+    world.set_sweep_options(options);
     world
         .advance(STEPS)
         .expect("the golden scene stays healthy");
@@ -134,4 +140,37 @@ fn scalar_path_hashes_the_same() {
 #[test]
 fn two_threads_hash_the_same() {
     assert_eq!(stepped_hash(2, SolverPath::Fastest), GOLDEN_HASH);
+}
+
+/// Every non-default sweep option changes the bits (so it is in effect) and gives the same bits
+/// on both solver paths and any thread count.
+#[test]
+fn sweep_options_are_deterministic_and_in_effect() {
+    let defaults = SweepOptions::default();
+    let variants = [
+        SweepOptions {
+            order: SweepOrder::TopDown,
+            streams: 1,
+            walls_last: true,
+            ..defaults
+        },
+        SweepOptions {
+            order: SweepOrder::Shuffled,
+            ..defaults
+        },
+        SweepOptions {
+            warm_start: false,
+            quad: QuadDefinition::Lmgc90,
+            ..defaults
+        },
+    ];
+    for options in variants {
+        let hash = stepped_hash_with(1, SolverPath::Fastest, options);
+        assert_ne!(hash, GOLDEN_HASH, "{options:?} changed nothing");
+        assert_eq!(
+            stepped_hash_with(2, SolverPath::Scalar, options),
+            hash,
+            "{options:?}"
+        );
+    }
 }

@@ -239,15 +239,69 @@ fn blocks_keep_contact_order_and_never_share_a_grain() {
     assert!(workspace.blocks.len() > contacts.len() / LANES);
 }
 
+/// The `Quad` sums of one checking sweep by hand (docs/physics.md §2.6), both definitions: grain
+/// 0 on the wall, warm-started at r_n = 0.1 and solved to 0.5 (W_nn = 2, ΔU_n = 0.8); grain 1
+/// touching the wall but separating, so it carries no impulse and LMGC90 leaves it out of N.
+#[test]
+fn quad_criteria_match_a_hand_computation() {
+    let wall_contact = |i: u32, u_const_n: f64, r_n: f64| SolverContact {
+        i,
+        j: 2,
+        ny: 1.0,
+        mi: 2.0,
+        w_nn: 2.0,
+        inv_w_nn: 0.5,
+        mu: 0.5,
+        u_const_n,
+        r_n,
+        ..Default::default()
+    };
+    let run = |quad| {
+        let mut c = vec![wall_contact(0, -1.0, 0.1), wall_contact(1, 1.0, 0.0)];
+        // Body 0 already carries the warm-start impulse: v = W r_old n.
+        let mut b: Vec<BodyVel> = vec![[0.0, 0.2, 0.0, 0.0], [0.0; 4], [0.0; 4]];
+        let settings = SolverSettings {
+            tol: 1.0,
+            check_every: 1,
+            max_checks: 1,
+            relaxation: 1.0,
+            quad,
+        };
+        let report = solve_scalar(&mut c, &mut b, &settings);
+        assert_eq!((c[0].r_n, c[1].r_n), (0.5, 0.0));
+        report.criteria
+    };
+    let close = |a: f64, b: f64| (a - b).abs() < 1e-12 * b.abs().max(1.0);
+    // r after the solve, N = 2: QuadWR = √(1/2), MeanWRR = 0.5/2.
+    let after = run(QuadDefinition::AfterSolve);
+    assert!(close(after.quad_dv, 0.8), "{after:?}");
+    assert!(
+        close(after.quad_dvr, (0.16f64 / 2.0).sqrt() / 0.25),
+        "{after:?}"
+    );
+    assert!(close(after.mean_dv_or, 0.8), "{after:?}");
+    // LMGC90: r̄ = 0.3, WRWR = (1 + 0.04)/2, WRR = (0.5 + 0.02)/2, N = 1.
+    let lmgc = run(QuadDefinition::Lmgc90);
+    assert!(close(lmgc.quad_dv, 0.8 / 0.52f64.sqrt()), "{lmgc:?}");
+    assert!(close(lmgc.quad_dvr, 0.24 / 0.26), "{lmgc:?}");
+    assert!(close(lmgc.mean_dv_or, 0.24 / 0.26), "{lmgc:?}");
+}
+
 #[test]
 fn converged_solution_satisfies_signorini_and_coulomb() {
+    for quad in [QuadDefinition::AfterSolve, QuadDefinition::Lmgc90] {
+        converged_solution_satisfies_signorini_and_coulomb_with(quad);
+    }
+}
+
+fn converged_solution_satisfies_signorini_and_coulomb_with(quad: QuadDefinition) {
     let (mut c, mut b) = pile();
     let settings = SolverSettings {
         tol: 1e-8,
         check_every: 5,
         max_checks: 2000,
         relaxation: 1.0,
-        quad: QuadDefinition::AfterSolve,
+        quad,
     };
     let report = solve(&mut c, &mut b, &settings, &mut Workspace::default());
     assert!(report.converged, "{report:?}");
