@@ -112,7 +112,7 @@ fn main() {
              [--seconds S (0.5) | --steps N] [--spinup S (1)] \
              [--order bottomup|topdown|shuffled] [--streams K] [--walls-last] [--cold] \
              [--quad after|lmgc90] [--max-checks M] [--relax W] [--trace] \
-             [--prep-max-checks M]"
+             [--prep-max-checks M] [--e-n E]"
         );
         return;
     }
@@ -168,10 +168,13 @@ fn main() {
         w.set_sweep_options(options);
         w.params.max_checks = value("--max-checks", w.params.max_checks as f64) as u32;
         w.params.relaxation = value("--relax", w.params.relaxation);
+        // Restitution override, for diagnosis only (the presets' e_n is the physics).
+        w.params.e_n = value("--e-n", w.params.e_n);
+        w.params.e_n_wall = value("--e-n", w.params.e_n_wall);
         let trace = has("--trace");
         eprintln!(
-            "{options:?}, max_checks {}, relaxation {}",
-            w.params.max_checks, w.params.relaxation
+            "{options:?}, max_checks {}, relaxation {}, e_n {} / wall {}",
+            w.params.max_checks, w.params.relaxation, w.params.e_n, w.params.e_n_wall
         );
         let steps = match value("--steps", 0.0) {
             n if n > 0.0 => n as u64,
