@@ -29,10 +29,10 @@ from drumrheo.data.dataset import open_dataset
 from drumrheo.errors import ConfigError, DatasetError
 from drumrheo.fields import grain_scale_fields, native, reference
 from drumrheo.fields.accumulate import accumulate
+from drumrheo.fields.grain_scale import FIELDS_PARQUET_COLUMNS
 from drumrheo.fields.reference import field_sums_query
 from drumrheo.fields.sums import OVERLAP_COLUMNS, RAW_COLUMNS, SUM_COLUMNS
 from drumrheo.fields.surface import measure_surface, speed_info
-from drumrheo.fields.tensors import FIELD_COLUMNS
 
 RTOL = 1e-12
 
@@ -127,8 +127,8 @@ def test_fields_agree_with_polars(flowing: Path) -> None:
         b.sums.sums.select("rpm", "run", "ix", "iz", "n"))
     for k in SUM_COLUMNS[1:]:
         _close(a.sums.sums[k].to_numpy(), b.sums.sums[k].to_numpy(), rtol=1e-11)
-    assert a.fields.columns == b.fields.columns == list(FIELD_COLUMNS)
-    for k in FIELD_COLUMNS:
+    assert a.fields.columns == b.fields.columns == list(FIELDS_PARQUET_COLUMNS)
+    for k in FIELDS_PARQUET_COLUMNS:
         x, y = a.fields[k].to_numpy(), b.fields[k].to_numpy()
         assert np.array_equal(np.isnan(x), np.isnan(y)), k
         ok = ~np.isnan(x)

@@ -22,8 +22,8 @@ from drumrheo.data.frame import analysis_basis
 from drumrheo.data.paths import rpm_label
 from drumrheo.errors import ConfigError
 from drumrheo.fields import grain_scale_fields
+from drumrheo.fields.grain_scale import FIELDS_PARQUET_COLUMNS
 from drumrheo.fields.reference import add_overlap_primitives
-from drumrheo.fields.tensors import FIELD_COLUMNS
 
 DRUM = sy.SyntheticDrum()
 D = DRUM.mean_diameter
@@ -122,7 +122,7 @@ def test_nu_conserves_grain_area(tmp_path: Path) -> None:
         f = grain_scale_fields(root, cell=cell).fields
         total = float((f["nu"] * cell * cell).sum())
         assert total == pytest.approx(per_frame, rel=1e-9)
-        assert set(f.columns) == set(FIELD_COLUMNS) and f.columns == list(FIELD_COLUMNS)
+        assert f.columns == list(FIELDS_PARQUET_COLUMNS)
     # centre binning puts all of a grain in one cell; exact overlap spreads it: interior cells
     # of a lattice of half-diameter disks hold ν near π/4
     f1 = grain_scale_fields(root, cell=1.0).fields

@@ -13,7 +13,7 @@ from PIL import Image
 from drumrheo.analysis import analyze
 from drumrheo.data import synthetic as sy
 from drumrheo.errors import DatasetError
-from drumrheo.fields.tensors import FIELD_COLUMNS
+from drumrheo.fields.grain_scale import FIELDS_PARQUET_COLUMNS
 from drumrheo.report.figures import FIGURES
 from drumrheo.report.render import render_figures
 from drumrheo.report.results import load_results
@@ -27,7 +27,7 @@ def results(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_outputs_follow_design(results: Path) -> None:
     schema = pq.read_schema(results / "fields.parquet")
-    assert schema.names == list(FIELD_COLUMNS)
+    assert schema.names == list(FIELDS_PARQUET_COLUMNS)
     meta = json.loads(schema.metadata[b"drumrheo"])
     assert set(meta["surface_angle_deg"]) == {"2", "6"}
     assert meta["cell_d"] == 1.0 and meta["strain_rate_convention"] == "study"
@@ -62,7 +62,7 @@ def test_figures_return_figures_and_pngs_at_150_dpi(results: Path) -> None:
 
 def test_report_is_self_contained(results: Path) -> None:
     html = (results / "report.html").read_text()
-    assert html.count("data:image/png;base64,") == 7  # figures 1–6 and run health
+    assert html.count("data:image/png;base64,") == 8  # figures 1–7 and run health
     assert '<h2>Run health</h2>' in html and 'alt="run_health"' in html
     assert "src=\"http" not in html and "<script" not in html
     assert "μ_s" in html and "rpm 6" in html and "[campaign]" in html

@@ -24,6 +24,7 @@ from drumrheo.report.results import (
 )
 from drumrheo.rheology.fits import N_BOOT, rheology_fits
 from drumrheo.rheology.profiles import x0_slice
+from drumrheo.rheology.transient import transient_test
 
 
 def _progress_fn(progress: bool | Callable[[str], None]) -> Callable[[str], None] | None:
@@ -58,6 +59,8 @@ def analyze(
     if say:
         say("fits")
     fits = rheology_fits(gsf, n_boot=n_boot)
+    for key, entry in transient_test(gsf.fields, fits).items():
+        fits.setdefault(key, {})["transient"] = entry
     write_json(results / FITS_FILE, fits)
     config = config_path(ds.root)
     summary = {
@@ -65,6 +68,7 @@ def analyze(
         "config_toml": config.read_text() if config.exists() else "",
         "fields": gsf.metadata(),
         "timing_s": {"fields": t_fields, "total": time.perf_counter() - t0},
+        "lagrangian": gsf.lagrangian,
     }
     write_json(results / SUMMARY_FILE, summary)
     if figures:

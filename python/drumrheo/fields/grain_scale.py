@@ -14,13 +14,17 @@ from typing import Any
 import polars as pl
 import pyarrow.parquet as pq
 
-from drumrheo.data.dataset import Dataset
+from drumrheo.data.dataset import Dataset, open_dataset
 from drumrheo.data.paths import rpm_label
 from drumrheo.data.schemas import METADATA_KEY
 from drumrheo.errors import ConfigError
 from drumrheo.fields.accumulate import accumulate
+from drumrheo.fields.lagrangian import LAGRANGIAN_COLUMNS, join_fields, lagrangian_fields
 from drumrheo.fields.sums import CellSums
-from drumrheo.fields.tensors import CONVENTION_FACTOR, fields_table
+from drumrheo.fields.tensors import CONVENTION_FACTOR, FIELD_COLUMNS, fields_table
+
+#: The columns of fields.parquet (docs/dataset.md): the Eulerian fields, then the Lagrangian ones.
+FIELDS_PARQUET_COLUMNS = (*FIELD_COLUMNS, *LAGRANGIAN_COLUMNS)
 
 
 @dataclass
@@ -33,6 +37,8 @@ class GrainScaleFields:
     convention: str
     nu_min: float
     min_samples: int
+    # what the Lagrangian pass did (`drumrheo.fields.lagrangian`); its timing goes to summary.json
+    lagrangian: dict[str, Any] | None = None
 
     def metadata(self) -> dict[str, Any]:
         return {
@@ -48,6 +54,8 @@ class GrainScaleFields:
             "source": self.sums.source,
             "rows": self.sums.rows,
             "speeds": {rpm_label(r): s.to_json() for r, s in self.sums.speeds.items()},
+            "lagrangian": {k: v for k, v in (self.lagrangian or {}).items()
+                           if k not in ("seconds", "rows_per_s")} or None,
         }
 
     def write(self, path: str | Path) -> Path:
@@ -71,6 +79,7 @@ def grain_scale_fields(
     progress: Callable[[str], None] | None = None,
     kernel: str = "native",
     threads: int = 0,
+    lagrangian: bool = True,
 ) -> GrainScaleFields:
     """Grain-scale Eulerian fields of every speed of a dataset (docs/physics.md §4).
 
@@ -80,6 +89,8 @@ def grain_scale_fields(
     ``kernel`` does the row-level work: ``"native"`` (compiled, rust/fields/src/field_sums;
     ``threads``
     threads, 0 = all cores) or ``"polars"`` (the reference expressions); see :func:`accumulate`.
+    ``lagrangian`` adds the columns of the Lagrangian pass (`drumrheo.fields.lagrangian`,
+    ``threads`` runs at once); without it they are NaN.
     """
     if strain_rate_convention not in CONVENTION_FACTOR:
         raise ConfigError(
@@ -89,4 +100,15 @@ def grain_scale_fields(
                       progress=progress, kernel=kernel, threads=threads)
     table = fields_table(sums, convention=strain_rate_convention, nu_min=nu_min,
                          min_samples=min_samples)
-    return GrainScaleFields(table, sums, strain_rate_convention, nu_min, min_samples)
+    meta = None
+    if lagrangian:
+        if progress is not None:
+            progress("Lagrangian deformation")
+        lagr, meta = lagrangian_fields(dataset if isinstance(dataset, Dataset)
+                                       else open_dataset(dataset), sums.speeds, cell,
+                                       convention=strain_rate_convention, threads=threads)
+        table = join_fields(table, lagr)
+    else:
+        table = table.with_columns(pl.lit(float("nan")).alias(c) for c in LAGRANGIAN_COLUMNS)
+    return GrainScaleFields(table.select(FIELDS_PARQUET_COLUMNS), sums, strain_rate_convention,
+                            nu_min, min_samples, meta)

@@ -1,4 +1,4 @@
-"""Figures 1–6 of docs/physics.md §5 (matplotlib, Agg).
+"""Figures 1–7 of docs/physics.md §5 (matplotlib, Agg).
 
 Every figure function takes the analysis results and returns a Figure (never shows it); speeds
 are colour-coded the same way everywhere; the strain-rate convention is written on every axis
@@ -21,6 +21,7 @@ from matplotlib.figure import Figure
 from drumrheo.data.paths import rpm_label
 from drumrheo.report.results import Results
 from drumrheo.rheology.fits import jop_mu
+from drumrheo.rheology.transient import MEASURES, RESPONSES, bed_cells
 
 DPI = 150
 CONVENTION_LABEL = {
@@ -248,6 +249,46 @@ def figure_6(r: Results, rpm: float | None = None) -> Figure:
     return fig
 
 
+def figure_7(r: Results) -> Figure:
+    """The transient test: |δθ| and |μ − μ(I, x = 0)| of the bed cells against the Eulerian δ
+    and the Lagrangian δ_L, per speed, with Spearman's ρ of each (fits.json ``transient``)."""
+    fig, axes = plt.subplots(2, 2, figsize=(11, 8.5), sharey="row")
+    xlabels = {"eulerian": "Eulerian δ = |γ̇ᵈ| T/2 (log)",
+               "lagrangian": "Lagrangian δ_L, since leaving the flow (log)"}
+    for rpm in r.speeds:
+        fit = r.fits.get(rpm_label(rpm), {})
+        f = r.fields.filter(pl.col("rpm") == rpm)
+        if "deformation_lagrangian" not in f.columns:
+            f = f.with_columns(pl.lit(float("nan")).alias("deformation_lagrangian"))
+        bed = bed_cells(f, fit.get("mu_fit_x0"))
+        tr = fit.get("transient", {})
+        for col, (name, column) in enumerate(MEASURES.items()):
+            x = bed[column].to_numpy()
+            for row, resp in enumerate(RESPONSES):
+                y = bed[resp].to_numpy()
+                ok = np.isfinite(x) & np.isfinite(y) & (x > 0)
+                rho = tr.get(name, {}).get(f"spearman_{resp}")
+                rho_txt = "–" if rho is None else f"{rho:+.2f}"
+                axes[row, col].plot(x[ok], y[ok], "o", ms=2.5, alpha=0.6,
+                                    color=_colour(r, rpm),
+                                    label=f"{_speed_label(rpm)}: ρ_s = {rho_txt} (n = {ok.sum()})")
+    for col, name in enumerate(MEASURES):
+        for row, resp in enumerate(RESPONSES):
+            ax = axes[row, col]
+            if any(ln.get_xydata().size for ln in ax.get_lines()):
+                ax.set_xscale("log")
+            ax.axvline(1.0, color="0.5", lw=0.8, ls="--")
+            ax.set_xlabel(xlabels[name])
+            ax.set_ylabel(RESPONSES[resp] + (", degrees" if resp == "abs_dtheta" else ""))
+            _legend(ax)
+    axes[0, 0].set_title("Eulerian measure")
+    axes[0, 1].set_title("Lagrangian measure")
+    fig.suptitle("Figure 7 — transient test on the bed cells (lab u_x ≤ 0): the conjecture "
+                 "predicts ρ_s < 0\n" f"({CONVENTION_LABEL[r.convention]}; dashed: δ = 1)")
+    fig.tight_layout()
+    return fig
+
+
 FIGURES = (
     ("fig1_velocity_profiles", figure_1),
     ("fig2_tensorial_friction", figure_2),
@@ -255,4 +296,5 @@ FIGURES = (
     ("fig4_nu_and_dtheta", figure_4),
     ("fig5_mu_departure", figure_5),
     ("fig6_dtheta_deformation_maps", figure_6),
+    ("fig7_transient_lagrangian", figure_7),
 )
