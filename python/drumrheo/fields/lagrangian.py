@@ -16,11 +16,15 @@ every grain and every pair of consecutive frames k → k+1:
   F = R U: a rigid rotation gives exactly 0 whatever its angle (the drum turns; positions are in
   the lab frame) and a simple shear of amount γ exactly γ/2, the |γ̇ᵈ| convention of the fields.
 
-δ_L of a grain at frame k is the sum of its increments over the last W = round(n_frames/2)
-frame pairs, i.e. over the last half turn T/2 — the look-back of the Eulerian δ = |γ̇ᵈ| T/2, so the
-two measure the same thing in a steady homogeneous flow. It is binned only once the window is full
-(frames k ≥ W). A grain with fewer than 3 neighbours or a degenerate neighbourhood (free flight
-above the surface) has no measurable deformation: increment 0, no D²_min.
+δ_L of a grain at frame k is the sum of its increments since it last left the flowing layer: it
+restarts from 0 at every frame where the grain moves downhill in the lab frame (v·e_x > 0: above
+the interface z₀ of §5, where the lab u_x changes sign, or in flight above the surface). It is
+binned for the grains seen in the flow at least once since the recording began, from frame
+W = round(n_frames/2) on (the second half of the recorded turn: in a half-filled drum a bed grain
+returns to the surface within about half a turn, so few grains are left out for having left the
+flow before the recording began). A grain with fewer than 3 neighbours or a degenerate
+neighbourhood (free flight above the surface) has no measurable deformation: increment 0, no
+D²_min.
 
 Both are binned like the Eulerian fields, by grain centre in the cells of the analysis frame:
 `deformation_lagrangian` (mean δ_L over the grain-frames of a cell) and `d2min` (mean D²_min of
@@ -212,8 +216,8 @@ def run_pass(files: Sequence[Path], info: SpeedInfo, run: int, n_frames: int, ce
     e_x, e_z = info.basis()
     grid = CellGrid(half=math.ceil(2.0 * info.drum_radius / (d * cell)) + 2)
     window = lookback_frames(n_frames)
-    acc: np.ndarray | None = None
-    seen: np.ndarray | None = None
+    acc = np.zeros(0)
+    seen = np.zeros(0, dtype=bool)
     prev: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
     pairs_done = 0
     rows = 0
@@ -222,7 +226,10 @@ def run_pass(files: Sequence[Path], info: SpeedInfo, run: int, n_frames: int, ce
         rows += len(p)
         key = grid.keys(p @ e_x, p @ e_z, cell)
         flowing = vel @ e_x > 0.0  # moving downhill in the lab frame: above the interface z₀
-        if prev is not None:
+        if prev is None:
+            acc = np.zeros(len(p))
+            seen = np.zeros(len(p), dtype=bool)
+        else:
             f0, ids0, p0, key0 = prev
             if len(ids0) != len(ids) or not np.array_equal(ids0, ids):
                 raise DatasetError(f"{files[0].parent}: frames {f0} and {frame} hold different "
@@ -230,15 +237,13 @@ def run_pass(files: Sequence[Path], info: SpeedInfo, run: int, n_frames: int, ce
             step = affine_step(p0, p, cutoff)
             ok = step.ok
             grid.add("d", key0[ok], step.d2min[ok])
-            if acc is None or seen is None:
-                acc = np.zeros(len(p))
-                seen = np.zeros(len(p), dtype=bool)
             acc += step.strain_increment(convention)
             pairs_done += 1
-            acc[flowing] = 0.0
-            seen |= flowing
-            if pairs_done >= window:
-                grid.add("l", key[seen], acc[seen])
+        # in the flow δ_L restarts; only grains seen to leave the flow have a known δ_L
+        acc[flowing] = 0.0
+        seen |= flowing
+        if prev is not None and pairs_done >= window:
+            grid.add("l", key[seen], acc[seen])
         prev = (frame, ids, p, key)
     return grid.table(run), rows
 
