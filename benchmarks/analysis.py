@@ -132,7 +132,8 @@ def measure_fields(root: str, kernel: str, threads: int) -> dict:
     load = os.getloadavg()[0]
     t = time.perf_counter()
     cpu = time.process_time()
-    res = grain_scale_fields(root, kernel=kernel, threads=threads)
+    # the Eulerian passes only: benchmarks/lagrangian.py measures the Lagrangian one
+    res = grain_scale_fields(root, kernel=kernel, threads=threads, lagrangian=False)
     dt = time.perf_counter() - t
     cpu = time.process_time() - cpu  # all threads: robust to other jobs on a shared machine
     rows = res.sums.rows

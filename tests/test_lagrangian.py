@@ -36,16 +36,18 @@ SHEAR = np.array([[1.0, 0.03], [0.0, 1.0]])
 def test_simple_shear_and_rigid_rotation_are_exact(convention: str, factor: float) -> None:
     p0 = hex_lattice()
     # a shear of 0.03 followed by a rotation of 40° and a translation: the map is affine, so
-    # every grain with a 2-D neighbourhood recovers it (boundary grains too) to round-off
+    # every grain with a 2-D neighbourhood recovers it (boundary grains too) to round-off; the
+    # closed-form D²_min leaves ~1e-15 of Σ|Y|², hence the 1e-12 d² bounds (a jiggle of 1e-5 d
+    # already gives 3e-10)
     move = rotation(math.radians(40.0)) @ SHEAR
     step = affine_step(p0, p0 @ move.T + [3.0, -2.0])
     assert step.ok.all()
     inc = step.strain_increment(convention)
     np.testing.assert_allclose(inc, factor * 0.03, rtol=1e-10)
-    assert np.nanmax(step.d2min) < 1e-24
+    assert np.nanmax(step.d2min) < 1e-12
     rigid = affine_step(p0, p0 @ rotation(1.3).T + [0.5, 7.0])
     assert np.abs(rigid.strain_increment(convention)).max() < 1e-12
-    assert np.nanmax(rigid.d2min) < 1e-24
+    assert np.nanmax(rigid.d2min) < 1e-12
 
 
 def test_jiggle_shows_in_d2min_only() -> None:
@@ -78,7 +80,7 @@ def test_jiggle_shows_in_d2min_only() -> None:
             assert inc.mean() == pytest.approx(sigma * math.sqrt(math.pi / 12.0), rel=0.04)
     # the same shear without jiggle has no residual at all
     clean = affine_step(p0, p0 @ np.array([[1.0, 0.05], [0.0, 1.0]]).T)
-    assert np.nanmax(clean.d2min) < 1e-24
+    assert np.nanmax(clean.d2min) < 1e-12
 
 
 N_FRAMES = 8
@@ -130,7 +132,7 @@ def test_lagrangian_deformation_of_a_sheared_turning_lattice(tmp_path: Path,
     assert raw.height == 1
     want = np.mean(np.arange(w, N_FRAMES)) * step_gamma / 2
     assert raw["deformation_lagrangian"][0] == pytest.approx(want, rel=1e-12)
-    assert raw["d2min"][0] < 1e-20
+    assert raw["d2min"][0] < 1e-12
 
 
 def test_in_the_analysis_and_independent_of_threads(tmp_path: Path) -> None:

@@ -89,32 +89,35 @@ def affine_step(p0: np.ndarray, p1: np.ndarray, cutoff: float = CUTOFF_D,
     # unbalanced, uncompacted: the quickest build for one query on a dense packing
     tree = cKDTree(p0, leafsize=8, balanced_tree=False, compact_nodes=False)
     pairs = tree.query_pairs(cutoff, output_type="ndarray")
-    # both directions: grain i sees j and j sees i
-    i = np.concatenate([pairs[:, 0], pairs[:, 1]])
-    j = np.concatenate([pairs[:, 1], pairs[:, 0]])
-    x0, x1 = p0[j, 0] - p0[i, 0], p0[j, 1] - p0[i, 1]
-    y0, y1 = p1[j, 0] - p1[i, 0], p1[j, 1] - p1[i, 1]
+    a, b = pairs[:, 0], pairs[:, 1]
+    px0, py0 = np.ascontiguousarray(p0[:, 0]), np.ascontiguousarray(p0[:, 1])
+    px1, py1 = np.ascontiguousarray(p1[:, 0]), np.ascontiguousarray(p1[:, 1])
+    x0, x1 = px0[b] - px0[a], py0[b] - py0[a]
+    y0, y1 = px1[b] - px1[a], py1[b] - py1[a]
 
+    # X Xᵀ, Y Xᵀ and Y·Y are even in the pair's direction, so each pair's products count for
+    # both of its grains
     def total(w: np.ndarray) -> np.ndarray:
-        return np.bincount(i, weights=w, minlength=n)
+        return np.bincount(a, weights=w, minlength=n) + np.bincount(b, weights=w, minlength=n)
 
-    cnt = np.bincount(i, minlength=n)
+    cnt = np.bincount(a, minlength=n) + np.bincount(b, minlength=n)
     a_xx, a_xy, a_yy = total(x0 * x0), total(x0 * x1), total(x1 * x1)
     b_xx, b_xy, b_yx, b_yy = total(y0 * x0), total(y0 * x1), total(y1 * x0), total(y1 * x1)
+    yy = total(y0 * y0 + y1 * y1)
     det = a_xx * a_yy - a_xy * a_xy
     # collinear neighbours make Σ X Xᵀ singular: require it well conditioned
     ok = (cnt >= min_neighbours) & (det > 1e-6 * (0.5 * (a_xx + a_yy)) ** 2)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-        f_xx = (b_xx * a_yy - b_xy * a_xy) * inv
-        f_xy = (b_xy * a_xx - b_xx * a_xy) * inv
-        f_yx = (b_yx * a_yy - b_yy * a_xy) * inv
-        f_yy = (b_yy * a_xx - b_yx * a_xy) * inv
-        ok &= f_xx * f_yy - f_xy * f_yx > 0  # an inverted neighbourhood is no deformation
-        # residuals pair by pair (not Σ|Y|² − tr(F Bᵀ), which cancels catastrophically)
-        r0 = y0 - f_xx[i] * x0 - f_xy[i] * x1
-        r1 = y1 - f_yx[i] * x0 - f_yy[i] * x1
-        d2 = total(r0 * r0 + r1 * r1) / np.where(cnt > 0, cnt, 1)
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    f_xx = (b_xx * a_yy - b_xy * a_xy) * inv
+    f_xy = (b_xy * a_xx - b_xx * a_xy) * inv
+    f_yx = (b_yx * a_yy - b_yy * a_xy) * inv
+    f_yy = (b_yy * a_xx - b_yx * a_xy) * inv
+    ok &= f_xx * f_yy - f_xy * f_yx > 0  # an inverted neighbourhood is no deformation
+    # at the optimum Σ|Y − F X|² = Σ Y·Y − F : (Σ Y Xᵀ), per grain instead of per pair; the
+    # cancellation leaves an absolute error of ~1e-15 Σ Y·Y (~1e-14 d² for a contact shell),
+    # far below any physical non-affinity
+    rss = yy - (f_xx * b_xx + f_xy * b_xy + f_yx * b_yx + f_yy * b_yy)
+    d2 = np.maximum(rss, 0.0) / np.maximum(cnt, 1)
     return AffineStep(f_xx, f_xy, f_yx, f_yy, np.where(ok, d2, np.nan), cnt, ok)
 
 
