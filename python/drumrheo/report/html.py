@@ -51,6 +51,42 @@ def fit_table(fits: dict[str, Any]) -> str:
     return f"<table>{head}{''.join(rows)}</table>"
 
 
+def transient_section(fits: dict[str, Any]) -> str:
+    """The transient test (fits.json ``transient``): a table and what it answers."""
+    head = ("<tr><th>rpm</th><th>bed cells</th><th>measure</th><th>ρ_s(|δθ|)</th>"
+            "<th>ρ_s(|μ − μ(I)|)</th><th>median |δθ| below 1 / at or above 1 (°)</th>"
+            "<th>cells below 1</th></tr>")
+    rows = []
+    for key, f in fits.items():
+        t = f.get("transient")
+        if not t:
+            continue
+        for name in ("eulerian", "lagrangian"):
+            e = t.get(name, {})
+            frac = e.get("fraction_below_1")
+            rows.append("<tr>" + "".join(f"<td>{c}</td>" for c in (
+                html.escape(key), t.get("n_bed_cells"),
+                "δ = |γ̇ᵈ| T/2" if name == "eulerian" else "δ_L (Lagrangian)",
+                _fmt(e.get("spearman_abs_dtheta"), 2), _fmt(e.get("spearman_mu_departure"), 2),
+                f"{_fmt(e.get('median_abs_dtheta_below_1'), 3)} / "
+                f"{_fmt(e.get('median_abs_dtheta_above_1'), 3)}",
+                "–" if frac is None else f"{100 * frac:.0f} %",
+            )) + "</tr>")
+    if not rows:
+        return "<p>(no transient test in fits.json)</p>"
+    return ("<p>The study's conjecture: below the flowing layer, where the grains have been "
+            "deformed by less than about 1 since they entered the bed, stress and strain rate "
+            "are not aligned and μ(I) fails — a transient, not another rheology. The study "
+            "could only estimate that deformation from the local rate, δ = |γ̇ᵈ| T/2. Here "
+            "every grain carries δ_L, the deviatoric strain of its own neighbourhood (best-fit "
+            "affine map between frames, rotation-free) summed since it last left the flowing "
+            "layer, binned into the same cells (figure 7). On the bed cells (lab u_x ≤ 0) the "
+            "conjecture predicts a negative rank correlation ρ_s between the misalignment |δθ| "
+            "(or the departure from μ(I) fitted at x = 0) and the deformation; the more "
+            "negative ρ_s, the better that measure explains where μ(I) fails.</p>"
+            f"<table>{head}{''.join(rows)}</table>")
+
+
 def _embed(p: Path) -> str:
     data = base64.b64encode(p.read_bytes()).decode()
     return (f'<figure><img alt="{html.escape(p.stem)}" src="data:image/png;base64,{data}">'
@@ -89,6 +125,8 @@ strain-rate convention <b>{html.escape(str(meta.get('strain_rate_convention')))}
 Intervals are 95 % bootstrap intervals over runs.</p>
 <h2>Fits</h2>
 {fit_table(r.fits)}
+<h2>Transient test: Eulerian and Lagrangian deformation</h2>
+{transient_section(r.fits)}
 <h2>Figures</h2>
 {''.join(imgs)}
 <h2>Run health</h2>
