@@ -44,15 +44,17 @@ def analyze(
     progress: bool | Callable[[str], None] = False,
     n_boot: int = N_BOOT,
     figures: bool = True,
+    lagrangian: bool = True,
 ) -> Path:
-    """Run the whole analysis; return the results directory (default DATASET/results)."""
+    """Run the whole analysis; return the results directory (default DATASET/results).
+    ``lagrangian=False`` skips the Lagrangian pass (its columns are then NaN)."""
     say = _progress_fn(progress)
     ds = open_dataset(dataset)
     results = Path(out) if out is not None else results_path(ds.root)
     results.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     gsf = grain_scale_fields(ds, cell, strain_rate_convention=strain_rate_convention,
-                             progress=say)
+                             progress=say, lagrangian=lagrangian)
     t_fields = time.perf_counter() - t0
     gsf.write(results / FIELDS_FILE)
     x0_slice(gsf.fields).write_parquet(results / PROFILES_FILE)

@@ -68,8 +68,10 @@ def _build_parser() -> argparse.ArgumentParser:
         default="study",
         help="strain-rate convention: study (with 1/2) or jop",
     )
+    ana.add_argument("--no-lagrangian", action="store_true",
+                     help="skip the Lagrangian pass (deformation_lagrangian, d2min are NaN)")
 
-    fig = sub.add_parser("figures", help="figures 1-6 and report.html from analysis results")
+    fig = sub.add_parser("figures", help="figures 1-7 and report.html from analysis results")
     fig.add_argument("results", type=Path)
     fig.add_argument("--dataset", type=Path, help="dataset of the run-health figure (default: "
                      "the one the results were computed from)")
@@ -155,7 +157,8 @@ def _run(args: argparse.Namespace) -> int:
         from drumrheo.analysis import analyze
 
         results = analyze(
-            args.dataset, args.out, cell=args.cell, strain_rate_convention=args.convention
+            args.dataset, args.out, cell=args.cell, strain_rate_convention=args.convention,
+            lagrangian=not args.no_lagrangian,
         )
         print(f"results written to {results}")
         return 0
