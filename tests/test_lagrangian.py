@@ -91,7 +91,8 @@ DRUM = sy.SyntheticDrum()
 def _sheared_drum(root: Path, step_gamma: float, rpm: float = 6.0) -> Path:
     """A hex lattice under simple shear X += γ_k Z, γ_k = k·step_gamma, turned rigidly with the
     drum (angle Ω t_k about its centre); every grain moves downhill (in the flow) at frame 0 and
-    uphill (in the bed) afterwards, so δ_L(k) = k·step_gamma/2 (study convention)."""
+    uphill (in the bed) afterwards, so δ_L(k) = (k − 1)·step_gamma/2 (study convention: the
+    pair 0 → 1 in which the grains leave the flow does not count)."""
     dt = 60.0 / rpm / N_FRAMES
     om = sy.omega_of(rpm)
 
@@ -117,20 +118,20 @@ def test_lagrangian_deformation_of_a_sheared_turning_lattice(tmp_path: Path,
     lagr, meta = lagrangian_fields(ds, {6.0: info}, 1.0, threads=1)
     w = lookback_frames(N_FRAMES)
     assert meta["lookback_frames"] == {"6/0": w, "6/1": w} and meta["rows"] > 0
-    # every grain is binned at frames W … N − 1 with δ_L(k) = k γ/2: each cell's mean is the
-    # mean of k γ/2 over the frames its grains visited, between W γ/2 and (N − 1) γ/2
+    # every grain is binned at frames W … N − 1 with δ_L(k) = (k − 1) γ/2: each cell's mean is
+    # the mean of (k − 1) γ/2 over the frames its grains visited
     d_l = lagr["deformation_lagrangian"].to_numpy()
     d_l = d_l[np.isfinite(d_l)]
     assert d_l.size > 500
     if step_gamma == 0.0:
         assert np.abs(d_l).max() < 1e-12
         return
-    lo, hi = w * step_gamma / 2, (N_FRAMES - 1) * step_gamma / 2
+    lo, hi = (w - 1) * step_gamma / 2, (N_FRAMES - 2) * step_gamma / 2
     assert d_l.min() >= lo - 1e-12 and d_l.max() <= hi + 1e-12
     # the grain-weighted mean over all cells is exactly the mean over frames
     raw = lagrangian_fields(ds, {6.0: info}, 50.0, threads=2)[0]  # one cell holds everything
     assert raw.height == 1
-    want = np.mean(np.arange(w, N_FRAMES)) * step_gamma / 2
+    want = np.mean(np.arange(w, N_FRAMES) - 1) * step_gamma / 2
     assert raw["deformation_lagrangian"][0] == pytest.approx(want, rel=1e-12)
     assert raw["d2min"][0] < 1e-12
 

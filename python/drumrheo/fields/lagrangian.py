@@ -18,7 +18,11 @@ every grain and every pair of consecutive frames k → k+1:
 
 δ_L of a grain at frame k is the sum of its increments since it last left the flowing layer: it
 restarts from 0 at every frame where the grain moves downhill in the lab frame (v·e_x > 0: above
-the interface z₀ of §5, where the lab u_x changes sign, or in flight above the surface). It is
+the interface z₀ of §5, where the lab u_x changes sign, or in flight above the surface), and the
+increment of the frame pair in which it leaves the flow is not counted (at the flow's strain rate
+that one pair would weigh as much as the whole stay in the bed, and change with the frame rate:
+with it the LMGC90 reference's bed mean δ_L went 0.42 → 0.60 → 0.86 for every 1st, 2nd, 4th
+frame; without it 0.28 → 0.31 → 0.34, medians 0.22 → 0.21 → 0.19). It is
 binned for the grains seen in the flow at least once since the recording began, from frame
 W = round(n_frames/2) on (the second half of the recorded turn: in a half-filled drum a bed grain
 returns to the surface within about half a turn, so few grains are left out for having left the
@@ -221,6 +225,7 @@ def run_pass(files: Sequence[Path], info: SpeedInfo, run: int, n_frames: int, ce
     window = lookback_frames(n_frames)
     acc = np.zeros(0)
     seen = np.zeros(0, dtype=bool)
+    was_flowing = seen
     prev: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
     pairs_done = 0
     rows = 0
@@ -232,6 +237,7 @@ def run_pass(files: Sequence[Path], info: SpeedInfo, run: int, n_frames: int, ce
         if prev is None:
             acc = np.zeros(len(p))
             seen = np.zeros(len(p), dtype=bool)
+            was_flowing = np.zeros(len(p), dtype=bool)
         else:
             f0, ids0, p0, key0 = prev
             if len(ids0) != len(ids) or not np.array_equal(ids0, ids):
@@ -240,11 +246,13 @@ def run_pass(files: Sequence[Path], info: SpeedInfo, run: int, n_frames: int, ce
             step = affine_step(p0, p, cutoff)
             ok = step.ok
             grid.add("d", key0[ok], step.d2min[ok])
-            acc += step.strain_increment(convention)
+            # the step in which a grain leaves the flow is mostly flow: it is not counted
+            acc += np.where(was_flowing, 0.0, step.strain_increment(convention))
             pairs_done += 1
         # in the flow δ_L restarts; only grains seen to leave the flow have a known δ_L
         acc[flowing] = 0.0
         seen |= flowing
+        was_flowing = flowing
         if prev is not None and pairs_done >= window:
             grid.add("l", key[seen], acc[seen])
         prev = (frame, ids, p, key)
