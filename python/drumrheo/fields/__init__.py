@@ -6,6 +6,7 @@
 - `surface`: the free surface that defines the analysis frame;
 - `accumulate`: both passes over every speed of a dataset;
 - `tensors`: from the sums to the fields on the grid (numpy);
+- `lagrangian`: the per-grain pass over consecutive frames (δ_L, D²_min), binned on the same grid;
 - `grain_scale`: the entry point `grain_scale_fields`.
 """
 

@@ -1,5 +1,6 @@
-"""Tests of the rheology on the fields: the x = 0 profiles (`profiles`) and the μ(I), ν(I) fits
-with bootstrap confidence intervals over runs (`fits`)."""
+"""Tests of the rheology on the fields: the x = 0 profiles (`profiles`), the μ(I), ν(I) fits
+with bootstrap confidence intervals over runs (`fits`) and the transient test against the
+Eulerian and Lagrangian deformation (`transient`)."""
 
 from __future__ import annotations
 
