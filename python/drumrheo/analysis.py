@@ -24,6 +24,7 @@ from drumrheo.report.results import (
 )
 from drumrheo.rheology.fits import N_BOOT, rheology_fits
 from drumrheo.rheology.profiles import x0_slice
+from drumrheo.rheology.transient import transient_test
 
 
 def _progress_fn(progress: bool | Callable[[str], None]) -> Callable[[str], None] | None:
@@ -43,21 +44,25 @@ def analyze(
     progress: bool | Callable[[str], None] = False,
     n_boot: int = N_BOOT,
     figures: bool = True,
+    lagrangian: bool = True,
 ) -> Path:
-    """Run the whole analysis; return the results directory (default DATASET/results)."""
+    """Run the whole analysis; return the results directory (default DATASET/results).
+    ``lagrangian=False`` skips the Lagrangian pass (its columns are then NaN)."""
     say = _progress_fn(progress)
     ds = open_dataset(dataset)
     results = Path(out) if out is not None else results_path(ds.root)
     results.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     gsf = grain_scale_fields(ds, cell, strain_rate_convention=strain_rate_convention,
-                             progress=say)
+                             progress=say, lagrangian=lagrangian)
     t_fields = time.perf_counter() - t0
     gsf.write(results / FIELDS_FILE)
     x0_slice(gsf.fields).write_parquet(results / PROFILES_FILE)
     if say:
         say("fits")
     fits = rheology_fits(gsf, n_boot=n_boot)
+    for key, entry in transient_test(gsf.fields, fits).items():
+        fits.setdefault(key, {})["transient"] = entry
     write_json(results / FITS_FILE, fits)
     config = config_path(ds.root)
     summary = {
@@ -65,6 +70,7 @@ def analyze(
         "config_toml": config.read_text() if config.exists() else "",
         "fields": gsf.metadata(),
         "timing_s": {"fields": t_fields, "total": time.perf_counter() - t0},
+        "lagrangian": gsf.lagrangian,
     }
     write_json(results / SUMMARY_FILE, summary)
     if figures:
