@@ -35,7 +35,7 @@ SPEEDS = (60.0, 120.0)
 
 def tiny_config() -> dict[str, Any]:
     # 60 and 120 rpm at dt = 1 ms: 1000 and 500 steps per turn, whole steps per frame for 10
-    # frames (PHYSICS.md §1 asks for that), and ΩR·dt = 2.5e-4 m < 0.1 d at 120 rpm.
+    # frames (docs/physics.md §1 asks for that), and ΩR·dt = 2.5e-4 m < 0.1 d at 120 rpm.
     return load_config(
         "quick",
         grains={"n": 40},

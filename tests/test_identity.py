@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -9,7 +10,7 @@ import pytest
 from drumrheo.config import load_config
 from drumrheo.errors import DatasetError
 from drumrheo.sim.identity import campaign_identity, grow, identity_difference
-from drumrheo.sim.runner import prepare_output
+from drumrheo.sim.runner import prepare_output, run_one
 
 
 def test_identity_drops_growable_and_ignored_fields_only() -> None:
@@ -28,7 +29,7 @@ def test_differences_name_the_first_field() -> None:
     assert identity_difference(config, config) is None
     other = load_config("quick", protocol={"seed": config["protocol"]["seed"] + 1})
     assert (identity_difference(config, other) or "").startswith("protocol.seed = ")
-    # checkpoint interval and threads do not change the records (as in rust/protocol.rs)
+    # checkpoint interval and threads do not change the records (rust/run/src/protocol/tests.rs)
     same = load_config("quick", protocol={"checkpoint_s": 7.0}, solver={"threads": 2},
                        drum={"rpm": [3.0]}, preset=None)
     assert identity_difference(config, same) is None
@@ -48,3 +49,31 @@ def test_prepare_output_accepts_another_checkpoint_interval(tmp_path: Path) -> N
     prepare_output(tmp_path, load_config(config, protocol={"checkpoint_s": 123.0}))
     with pytest.raises(DatasetError, match=r"another campaign.*grains\.n"):
         prepare_output(tmp_path, load_config(config, grains={"n": config["grains"]["n"] + 1}))
+
+
+def test_the_engine_defines_the_identity() -> None:
+    """One definition: drumrheo.sim.identity asks the engine (rust/run/src/config.rs)."""
+    from drumrheo import _core
+
+    config = load_config("quick")
+    assert campaign_identity(config) == json.loads(_core.campaign_identity(json.dumps(config)))
+
+
+def test_checkpoints_follow_the_same_identity(tmp_path: Path) -> None:
+    """A stopped run resumes in a campaign that grew or changed only ignored fields, and is
+    refused by one that changed the identity (the engine's checkpoint check)."""
+    config = load_config("quick", grains={"n": 60}, drum={"radius": 0.025, "rpm": [24.0]},
+                         solver={"max_checks": 40},
+                         protocol={"n_frames": 20, "frames_per_part": 8, "transient_turns": 0.1,
+                                   "settle_min_s": 0.05, "settle_max_s": 0.3})
+    stopped = run_one(config, tmp_path, 24.0, 0, seed=3, progress=lambda r: "stop")
+    assert stopped["interrupted"] is True
+    other = load_config(config, contact={"mu": config["contact"]["mu"] / 2})
+    assert identity_difference(config, other) is not None
+    with pytest.raises(DatasetError, match="belongs to another config or seed"):
+        run_one(other, tmp_path, 24.0, 0, seed=3)
+    grown = load_config(config, drum={"rpm": [24.0, 12.0]}, protocol={"runs": 3,
+                                                                      "checkpoint_s": 9.0},
+                        solver={"threads": 2}, preset=None)
+    assert identity_difference(config, grown) is None
+    assert run_one(grown, tmp_path, 24.0, 0, seed=3)["complete"] is True

@@ -23,7 +23,7 @@ import pytest
 
 import drumrheo
 from drumrheo.config import load_config, run_seed, steps_per_frame
-from drumrheo.data.paths import checkpoint_path, manifest_path, part_name, rpm_label, run_dir
+from drumrheo.data.paths import checkpoint_path, manifest_path, part_name, run_dir
 from drumrheo.data.schemas import SCHEMAS
 from drumrheo.errors import ConfigError, DatasetError
 from drumrheo.sim.runner import prepare_output, run_one
@@ -170,7 +170,7 @@ def test_contacts_agree_with_grain_counts(recorded: tuple[Path, dict[str, Any], 
 
 
 def test_one_disk_on_the_bottom_has_syy_minus_m_g_r(tmp_path: Path) -> None:
-    # PHYSICS.md §3: for a disk resting on the wall under gravity S_yy = -m g r, the rest ~0.
+    # docs/physics.md §3: for a disk resting on the wall under gravity S_yy = -m g r, the rest ~0.
     # The drum turns (24 rpm), so the disk rocks about the bottom: within 1 % here.
     config = load_config("quick", grains={"n": 1}, drum={"radius": 0.025, "rpm": [RPM]},
                          protocol={"n_frames": 10, "transient_turns": 0.5, "settle_max_s": 1.0})
@@ -245,18 +245,25 @@ def test_progress_stop_keeps_checkpoint_and_resumes_identically(
         assert json.loads(pq.read_schema(f).metadata[b"drumrheo"])["config"] == config
 
 
-def test_rpm_labels_match_the_engine() -> None:
+def test_the_engine_writes_where_it_is_told(tmp_path: Path) -> None:
+    """drumrheo.data.paths owns the layout: the engine writes exactly the files it is given (any
+    directories, any checkpoint name), naming only the parts inside them (`part_name`)."""
     core: Any = importlib.import_module("drumrheo._core")
-    for rpm in (6.0, 2.5, 12.0, 0.5, 1 / 3, 1234567.0, 1e-5, -6.0):
-        assert core.rpm_label(rpm) == rpm_label(rpm) == f"{rpm:g}"
-
-
-def test_checkpoint_paths_match_the_engine(tmp_path: Path) -> None:
-    """drumrheo.data.paths spells the checkpoint path as rust/protocol.rs does."""
-    core: Any = importlib.import_module("drumrheo._core")
-    for rpm, run in ((6.0, 0), (2.5, 3), (1 / 3, 12)):
-        assert Path(core.checkpoint_path(str(tmp_path), rpm, run)) == checkpoint_path(
-            tmp_path, rpm, run)
+    paths = {"grains_dir": tmp_path / "g", "contacts_dir": tmp_path / "c",
+             "stats_dir": tmp_path / "deep" / "s", "checkpoint": tmp_path / "k" / "x.ckpt"}
+    config = small_config()
+    result = core.run_protocol(json.dumps(config), RPM, 0, 5, label="the run", contacts=True,
+                               **{k: str(p) for k, p in paths.items()})
+    assert result["complete"] is True
+    parts = result["files"]["grains"]["parts"]
+    expected = {paths["checkpoint"]}  # phase "done": the caller deletes it after the manifest
+    for key in ("grains_dir", "contacts_dir", "stats_dir"):
+        expected |= {paths[key] / part_name(k) for k in range(parts)}
+    assert {p for p in tmp_path.rglob("*") if p.is_file()} == expected
+    # Errors name the run by the given label.
+    with pytest.raises(ConfigError, match=r"^the run: solver\.dt"):
+        core.run_protocol(json.dumps(config), 7.0, 0, 5, label="the run",
+                          **{k: str(p) for k, p in paths.items()})
 
 
 # --- errors: one line, the right class, exit 2 through the CLI -------------------------------

@@ -1,4 +1,4 @@
-"""Type stubs of the native module (rust/python.rs): every function, class and constant it exports,
+"""Type stubs of the native module (rust/py): every function, class and constant it exports,
 with every argument and its default. Checked against the built module by
 ``python -m mypy.stubtest drumrheo._core`` (tests/test_imports.py runs it when mypy is installed).
 
@@ -8,24 +8,22 @@ and `drumrheo.fields.native` (the analysis' field kernel); this layer is thin on
 
 import os
 from collections.abc import Callable, Sequence
-from pathlib import Path
 from typing import Any, final
 
 import numpy as np
 
-# every name rust/python.rs `_core` adds to the module
+# every name rust/py/src/lib.rs `_core` adds to the module
 __all__ = [
     "SCHEMA_VERSION",
     "World",
     "__version__",
-    "checkpoint_path",
+    "campaign_identity",
     "config_to_toml",
     "field_sums",
     "preset_json",
     "preset_names",
     "resolve_config_json",
     "resolve_config_toml",
-    "rpm_label",
     "run_protocol",
     "run_seed",
     "steps_per_frame",
@@ -35,7 +33,7 @@ __all__ = [
 __version__: str
 SCHEMA_VERSION: int
 
-# --- configuration (rust/config.rs) --------------------------------------------------------------
+# --- configuration (rust/py/src/config.rs) ------------------------------------------------------
 
 def resolve_config_json(text: str) -> str: ...
 def resolve_config_toml(text: str) -> str: ...
@@ -44,6 +42,7 @@ def preset_names() -> list[str]: ...
 def config_to_toml(json: str) -> str: ...
 def steps_per_frame(json: str, rpm: float) -> int: ...
 def run_seed(base: int, rpm: float, run: int) -> int: ...
+def campaign_identity(json: str) -> str: ...
 
 # --- one drum stepped from Python ----------------------------------------------------------------
 
@@ -72,21 +71,24 @@ class World:
     def grains(self) -> dict[str, np.ndarray]: ...
     def contacts(self) -> dict[str, np.ndarray]: ...
 
-# --- one run of the protocol (rust/protocol.rs) --------------------------------------------------
+# --- one run of the protocol (rust/py/src/run.rs) ------------------------------------------------
 
 def run_protocol(
     config_json: str,
-    out_dir: str | os.PathLike[str],
     rpm: float,
     run: int,
     seed: int,
+    *,
+    label: str,
+    grains_dir: str | os.PathLike[str],
+    contacts_dir: str | os.PathLike[str],
+    stats_dir: str | os.PathLike[str],
+    checkpoint: str | os.PathLike[str],
     threads: int = 1,
     contacts: bool = False,
     progress: Callable[[dict[str, Any]], Any] | None = None,
     progress_s: float = 0.25,
 ) -> dict[str, Any]: ...
-def rpm_label(rpm: float) -> str: ...
-def checkpoint_path(out_dir: str | os.PathLike[str], rpm: float, run: int) -> Path: ...
 
 # --- the analysis' accumulate kernel (rust/field_sums.rs) ----------------------------------------
 # Both return numpy arrays by name, and "timing": {"decode_s", "kernel_s", "items",

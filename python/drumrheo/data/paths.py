@@ -1,4 +1,4 @@
-"""The path layout of a dataset (DESIGN.md "Dataset"): the one place that spells it.
+"""The path layout of a dataset (docs/dataset.md, "Layout"): the one place that spells it.
 
 ```
 DIR/config.toml                                    resolved campaign config
@@ -9,8 +9,9 @@ DIR/results/                                       default output of `drumrheo a
 ```
 
 A speed is spelled ``f"{rpm:g}"`` (``6``, ``2.5``) in paths, in JSON keys (fits.json) and in
-labels; `rpm_label` is that spelling, everywhere. The engine spells checkpoint and part paths
-itself (rust/protocol.rs); tests/test_records.py checks that both spellings agree.
+labels; `rpm_label` is that spelling, everywhere. The engine spells no dataset path: it is given
+a run's directories and files (`run_paths`) and names only the parts inside a table directory
+(``part-<k>.parquet``, `part_name`, which a test checks).
 """
 
 from __future__ import annotations
@@ -81,8 +82,20 @@ def manifest_path(root: str | Path, rpm: float, run: int) -> Path:
 
 
 def checkpoint_path(root: str | Path, rpm: float, run: int) -> Path:
-    """``DIR/checkpoints/rpm=<rpm>/run=<run>.ckpt`` (the engine's `checkpoint_path` too)."""
+    """``DIR/checkpoints/rpm=<rpm>/run=<run>.ckpt``."""
     return Path(root) / CHECKPOINTS_DIR / f"rpm={rpm_label(rpm)}" / f"run={int(run)}.ckpt"
+
+
+def run_paths(root: str | Path, rpm: float, run: int) -> dict[str, Path]:
+    """Every file and directory the engine writes for one run, by the names
+    ``drumrheo._core.run_protocol`` takes: ``grains_dir``, ``contacts_dir``, ``stats_dir``
+    (`run_dir` of each table) and ``checkpoint`` (`checkpoint_path`)."""
+    return {
+        "grains_dir": run_dir(root, "grains", rpm, run),
+        "contacts_dir": run_dir(root, "contacts", rpm, run),
+        "stats_dir": run_dir(root, "stats", rpm, run),
+        "checkpoint": checkpoint_path(root, rpm, run),
+    }
 
 
 def results_path(root: str | Path) -> Path:

@@ -38,7 +38,7 @@ class Simulation:
         return bytes(self._world.save())
 
     def settle(self) -> dict[str, Any]:
-        """Settles under gravity with the drum at rest (PHYSICS.md §1 protocol, first stage)."""
+        """Settles under gravity with the drum at rest (docs/physics.md §1, first stage)."""
         steps, time, ke, settled = self._world.settle()
         return {"steps": steps, "time": time, "mean_kinetic_energy": ke, "settled": settled}
 

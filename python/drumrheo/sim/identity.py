@@ -1,51 +1,35 @@
 """Campaign identity: which resolved configs may share one dataset directory.
 
-The one definition on the Python side (`drumrheo.sim.runner.prepare_output` applies it to
-``DIR/config.toml``). Two resolved configs belong to the same campaign when they are equal once
-`campaign_identity` has dropped
+The definition is the engine's, `campaign_identity` in rust/run/src/config.rs (through
+``drumrheo._core.campaign_identity``): the same function decides here whether a config fits
+``DIR/config.toml`` (`drumrheo.sim.runner.prepare_output`) and, in the engine, whether a
+checkpoint belongs to a run (it stores the identity and adds the run's rpm, run index, seed and
+``contacts`` setting). Two resolved configs belong to one campaign when they are equal once it
+has dropped
 
-* ``drum.rpm`` and ``protocol.runs`` (`GROWABLE`): a campaign may grow (more speeds, more runs);
-  the stored config becomes the union (`grow`: speeds in first-seen order, the larger run count),
-  so existing runs stay valid and are skipped;
-* ``solver.threads``, ``protocol.checkpoint_s`` and ``preset`` (`IGNORED`): results do not depend
-  on the thread count nor on how often a checkpoint is written (rust/protocol.rs tests that the
-  records are bit-identical), and a preset's name is informational.
+* ``drum.rpm`` and ``protocol.runs``: a campaign may grow (more speeds, more runs); the stored
+  config becomes the union (`grow`: speeds in first-seen order, the larger run count), so
+  existing runs stay valid and are skipped;
+* ``solver.threads``, ``protocol.checkpoint_s`` and ``preset``: results do not depend on the
+  thread count nor on how often a checkpoint is written (rust/run/src/protocol/tests.rs checks
+  that the records are bit-identical), and a preset's name is informational.
 
 Everything else (grains, contact law, step, tolerance, the rest of the protocol, base seed…)
 changes the records, so mixing it into one directory would mix two experiments.
-
-The engine has its own run identity, for a checkpoint (`identity` in rust/protocol.rs): the same
-config with ``solver.threads``, ``drum.rpm``, ``protocol.runs``, ``protocol.checkpoint_s`` and
-``preset`` blanked, plus the run's rpm, run index, run seed and ``contacts`` setting.
 """
 
 from __future__ import annotations
 
-import copy
 import json
 from collections.abc import Mapping
 from typing import Any
 
-#: Fields that may differ between calls on one directory: the stored config grows to the union.
-GROWABLE: tuple[tuple[str, ...], ...] = (("drum", "rpm"), ("protocol", "runs"))
-#: Fields that do not change the records.
-IGNORED: tuple[tuple[str, ...], ...] = (
-    ("solver", "threads"),
-    ("protocol", "checkpoint_s"),
-    ("preset",),
-)
-
 
 def campaign_identity(config: Mapping[str, Any]) -> dict[str, Any]:
     """The part of a resolved config that identifies its campaign (a copy, fields dropped)."""
-    out = copy.deepcopy(dict(config))
-    for path in (*GROWABLE, *IGNORED):
-        node: Any = out
-        for key in path[:-1]:
-            node = node.get(key) if isinstance(node, dict) else None
-        if isinstance(node, dict):
-            node.pop(path[-1], None)
-    return out
+    from drumrheo import _core
+
+    return dict(json.loads(_core.campaign_identity(json.dumps(dict(config)))))
 
 
 def _first_difference(stored: Any, wanted: Any, path: tuple[str, ...]) -> str | None:

@@ -1,6 +1,6 @@
 """One run of a campaign, start to finish: the single-run building block of `drumrheo.sim.ensemble`.
 
-`run_one` runs (or resumes, or skips) one (rpm, run) of the protocol of PHYSICS.md §1 in the
+`run_one` runs (or resumes, or skips) one (rpm, run) of the protocol of docs/physics.md §1 in the
 engine (`drumrheo._core.run_protocol`, GIL released while stepping) and writes the run manifest
 (`drumrheo.data.paths.manifest_path`) last, atomically, once every Parquet part of the run is in
 place. The manifest's ``"complete": true`` is what every reader trusts, so a run killed at any
@@ -29,11 +29,11 @@ from drumrheo.data.manifest import read_manifest, write_atomic
 from drumrheo.data.paths import (
     CONFIG_LOCK_NAME,
     DATASET_DIRS,
-    checkpoint_path,
     config_path,
     manifest_path,
     rpm_label,
     run_label,
+    run_paths,
 )
 from drumrheo.errors import ConfigError, DatasetError
 from drumrheo.sim.identity import grow, identity_difference
@@ -147,7 +147,8 @@ def run_one(
     if seed < 0:
         raise ConfigError(f"{name}: seed = {seed}: allowed an integer >= 0")
     mpath = manifest_path(out, rpm, run)
-    ckpt = checkpoint_path(out, rpm, run)
+    paths = run_paths(out, rpm, run)
+    ckpt = paths["checkpoint"]
     if overwrite:
         # The manifest goes first: from here on nothing of this run reads as complete.
         for path in (mpath, ckpt):
@@ -166,8 +167,9 @@ def run_one(
     t0 = time.time()
     result = dict(
         _core().run_protocol(
-            json.dumps(dict(config)), str(out), rpm, run, seed, int(threads), bool(contacts),
-            progress,
+            json.dumps(dict(config)), rpm, run, seed, label=name,
+            **{k: str(p) for k, p in paths.items()},
+            threads=int(threads), contacts=bool(contacts), progress=progress,
         )
     )
     if not result.get("complete"):

@@ -40,6 +40,16 @@ fn steps_per_frame(json: &str, rpm: f64) -> Result<u64> {
     Ok(c.steps_per_frame(rpm)?)
 }
 
+/// The campaign identity of a config given as JSON (`drumrheo_run::config::campaign_identity`,
+/// the one definition), as JSON. Not validated: stored configs are compared as they are.
+#[pyfunction]
+fn campaign_identity(json: &str) -> Result<String> {
+    let value: serde_json::Value = serde_json::from_str(json).map_err(|e| {
+        drumrheo_run::Error::config("config", format!("config: not valid JSON ({e})"))
+    })?;
+    Ok(drumrheo_run::config::campaign_identity(&value).to_string())
+}
+
 #[pyfunction(name = "run_seed")]
 fn run_seed_py(base: u64, rpm: f64, run: u32) -> u64 {
     run_seed(base, rpm, run)
@@ -53,5 +63,6 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(config_to_toml, m)?)?;
     m.add_function(wrap_pyfunction!(steps_per_frame, m)?)?;
     m.add_function(wrap_pyfunction!(run_seed_py, m)?)?;
+    m.add_function(wrap_pyfunction!(campaign_identity, m)?)?;
     Ok(())
 }

@@ -6,9 +6,9 @@ use pyo3::types::{PyBytes, PyDict};
 
 use drumrheo_engine::{ContactRecords, GrainRecords, World};
 use drumrheo_run::packing::{build_world, settle};
-use drumrheo_run::{state_file, ConfigError, DrumConfig};
+use drumrheo_run::{state_file, DrumConfig};
 
-use crate::{array, Error, Result};
+use crate::{array, Result};
 
 /// One simulated drum.
 #[pyclass(module = "drumrheo._core", name = "World")]
@@ -52,10 +52,9 @@ impl PyWorld {
 
     /// Settles under gravity with the drum at rest; returns (steps, time, mean KE, settled).
     fn settle(&mut self, py: Python<'_>) -> Result<(u64, f64, f64, bool)> {
-        let config = self
-            .config
-            .clone()
-            .ok_or_else(|| Error::Config(ConfigError("settle needs the world's config".into())))?;
+        let config = self.config.clone().ok_or_else(|| {
+            drumrheo_run::Error::config("config", "settle needs the world's config")
+        })?;
         let world = &mut self.world;
         let mut interrupted = false;
         let mut checked = std::time::Instant::now();

@@ -19,9 +19,7 @@ use pyo3::prelude::*;
 
 use drumrheo_engine::EngineError;
 use drumrheo_fields::field_sums::KernelError;
-use drumrheo_run::protocol::{RunError, RunErrorKind};
-use drumrheo_run::state_file::SnapshotError;
-use drumrheo_run::ConfigError;
+use drumrheo_run::ErrorKind;
 
 /// The Python classes errors map to, imported (not created) so that `except ConfigError` in
 /// Python catches what Rust raises.
@@ -34,10 +32,8 @@ mod py_errors {
 /// Every error the bindings raise. The crates' errors are foreign to this crate and so is
 /// `PyErr`, so they meet here: one `From` per crate error into this, one into `PyErr`.
 pub(crate) enum Error {
-    Config(ConfigError),
-    Engine(EngineError),
-    State(SnapshotError),
-    Run(RunError),
+    /// The run crate's one error type (config, I/O, records, checkpoints, the engine in a run).
+    Run(drumrheo_run::Error),
     Kernel(KernelError),
     /// Arguments that do not describe a dataset (e.g. paths and runs of different lengths).
     Dataset(String),
@@ -47,27 +43,16 @@ pub(crate) enum Error {
 
 pub(crate) type Result<T> = std::result::Result<T, Error>;
 
-impl From<ConfigError> for Error {
-    fn from(e: ConfigError) -> Self {
-        Error::Config(e)
+impl From<drumrheo_run::Error> for Error {
+    fn from(e: drumrheo_run::Error) -> Self {
+        Error::Run(e)
     }
 }
 
+/// The engine stepped from Python (`World`) fails as it would in a run.
 impl From<EngineError> for Error {
     fn from(e: EngineError) -> Self {
-        Error::Engine(e)
-    }
-}
-
-impl From<SnapshotError> for Error {
-    fn from(e: SnapshotError) -> Self {
-        Error::State(e)
-    }
-}
-
-impl From<RunError> for Error {
-    fn from(e: RunError) -> Self {
-        Error::Run(e)
+        Error::Run(e.into())
     }
 }
 
@@ -83,18 +68,19 @@ impl From<PyErr> for Error {
     }
 }
 
+/// The one conversion point: each kind of error to its class of drumrheo.errors.
 impl From<Error> for PyErr {
     fn from(e: Error) -> Self {
         use py_errors::{ConfigError, DatasetError, SimulationError};
         match e {
-            Error::Config(e) => ConfigError::new_err(e.0),
-            Error::Engine(e) => SimulationError::new_err(e.to_string()),
-            Error::State(e) => DatasetError::new_err(e.to_string()),
-            Error::Run(e) => match e.kind {
-                RunErrorKind::Config => ConfigError::new_err(e.message),
-                RunErrorKind::Engine => SimulationError::new_err(e.message),
-                RunErrorKind::Io | RunErrorKind::Checkpoint => DatasetError::new_err(e.message),
-            },
+            Error::Run(e) => {
+                let message = e.to_string();
+                match e.kind() {
+                    ErrorKind::Config => ConfigError::new_err(message),
+                    ErrorKind::Engine => SimulationError::new_err(message),
+                    ErrorKind::Io | ErrorKind::Checkpoint => DatasetError::new_err(message),
+                }
+            }
             Error::Kernel(e) => DatasetError::new_err(e.0),
             Error::Dataset(message) => DatasetError::new_err(message),
             Error::Python(e) => e,

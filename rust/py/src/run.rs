@@ -1,30 +1,36 @@
-//! One run of the protocol (settle, transient, recording) into a dataset directory, and the
-//! names the run crate gives its files.
+//! One run of the protocol (settle, transient, recording) into the files Python names.
 
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use drumrheo_run::protocol::{self, Control, RunOutcome, RunSpec};
-use drumrheo_run::{ConfigError, DrumConfig};
+use std::path::PathBuf;
+
+use drumrheo_run::protocol::{self, Control, RunOutcome, RunPaths, RunSpec};
+use drumrheo_run::DrumConfig;
 
 use crate::Result;
 
-/// One run of the protocol (settle, transient, recording) into `out_dir`, resuming from its
-/// checkpoint if there is one. Returns the run summary as a dict (`"complete": True`) or, when
+/// One run of the protocol (settle, transient, recording) into the given table directories,
+/// resuming from `checkpoint` if there is one (paths from `drumrheo.data.paths.run_paths`;
+/// `label`, how messages name the run, from `run_label`). Returns the run summary as a dict (`"complete": True`) or, when
 /// the progress callable returned `"stop"`, `{"complete": False, "interrupted": True, …}`.
 /// `progress(dict)` is called under the GIL every `progress_s` seconds; Ctrl-C is checked at the
 /// same time (at least every second) and raises KeyboardInterrupt after a clean stop.
 #[pyfunction]
-#[pyo3(signature = (config_json, out_dir, rpm, run, seed, threads=1, contacts=false,
-                    progress=None, progress_s=0.25))]
+#[pyo3(signature = (config_json, rpm, run, seed, *, label, grains_dir, contacts_dir, stats_dir,
+                    checkpoint, threads=1, contacts=false, progress=None, progress_s=0.25))]
 #[allow(clippy::too_many_arguments)]
 fn run_protocol<'py>(
     py: Python<'py>,
     config_json: &str,
-    out_dir: std::path::PathBuf,
     rpm: f64,
     run: u32,
     seed: u64,
+    label: String,
+    grains_dir: PathBuf,
+    contacts_dir: PathBuf,
+    stats_dir: PathBuf,
+    checkpoint: PathBuf,
     threads: u32,
     contacts: bool,
     progress: Option<Py<PyAny>>,
@@ -32,7 +38,7 @@ fn run_protocol<'py>(
 ) -> Result<Bound<'py, PyAny>> {
     let config = DrumConfig::from_json(config_json)?;
     if !(1..=256).contains(&threads) {
-        return Err(ConfigError(format!("threads = {threads}: allowed 1 to 256")).into());
+        return Err(drumrheo_run::Error::bad_field("threads", threads, "1 to 256").into());
     }
     let interval = if progress_s.is_finite() {
         progress_s.clamp(0.0, 1.0)
@@ -41,7 +47,13 @@ fn run_protocol<'py>(
     };
     let spec = RunSpec {
         config,
-        out_dir,
+        paths: RunPaths {
+            grains_dir,
+            contacts_dir,
+            stats_dir,
+            checkpoint,
+        },
+        label,
         rpm,
         run,
         seed,
@@ -120,22 +132,8 @@ fn run_protocol<'py>(
         .call_method1("loads", (json.to_string(),))?)
 }
 
-/// `f"{rpm:g}"`, as the engine spells it in paths.
-#[pyfunction]
-fn rpm_label(rpm: f64) -> String {
-    protocol::rpm_label(rpm)
-}
-
-/// Where the checkpoint of a run lives.
-#[pyfunction]
-fn checkpoint_path(out_dir: std::path::PathBuf, rpm: f64, run: u32) -> std::path::PathBuf {
-    protocol::checkpoint_path(&out_dir, rpm, run)
-}
-
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(run_protocol, m)?)?;
-    m.add_function(wrap_pyfunction!(rpm_label, m)?)?;
-    m.add_function(wrap_pyfunction!(checkpoint_path, m)?)?;
     m.add("SCHEMA_VERSION", protocol::SCHEMA_VERSION)?;
     Ok(())
 }

@@ -8,13 +8,11 @@ use drumrheo_engine::EngineParams;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
-/// A configuration error: one line naming the field, the value and the allowed range.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{0}")]
-pub struct ConfigError(pub String);
+use crate::error::{Error, Result};
 
-fn bad(field: &str, value: impl std::fmt::Display, allowed: &str) -> ConfigError {
-    ConfigError(format!("{field} = {value}: allowed {allowed}"))
+/// A configuration error: one line naming the field, the value and the allowed range.
+fn bad(field: &str, value: impl std::fmt::Display, allowed: &str) -> Error {
+    Error::bad_field(field, value, allowed)
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -172,7 +170,7 @@ pub const PRESETS: &[(&str, &str)] = &[
 ];
 
 impl DrumConfig {
-    pub fn preset(name: &str) -> Result<Self, ConfigError> {
+    pub fn preset(name: &str) -> Result<Self> {
         let text = PRESETS
             .iter()
             .find(|(n, _)| *n == name)
@@ -191,15 +189,17 @@ impl DrumConfig {
     }
 
     /// Parses TOML (unknown keys are errors: a typo must not silently fall back to a default).
-    pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
-        let config: Self = toml::from_str(text)
-            .map_err(|e| ConfigError(format!("config: {}", one_line(&e.to_string()))))?;
+    pub fn from_toml(text: &str) -> Result<Self> {
+        let config: Self = toml::from_str(text).map_err(|e| {
+            Error::config("config", format!("config: {}", one_line(&e.to_string())))
+        })?;
         config.validated()
     }
 
-    pub fn from_json(text: &str) -> Result<Self, ConfigError> {
-        let config: Self = serde_json::from_str(text)
-            .map_err(|e| ConfigError(format!("config: {}", one_line(&e.to_string()))))?;
+    pub fn from_json(text: &str) -> Result<Self> {
+        let config: Self = serde_json::from_str(text).map_err(|e| {
+            Error::config("config", format!("config: {}", one_line(&e.to_string())))
+        })?;
         config.validated()
     }
 
@@ -209,6 +209,12 @@ impl DrumConfig {
 
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("a config always serialises")
+    }
+
+    /// This config's campaign identity ([`campaign_identity`]).
+    pub fn campaign_identity(&self) -> serde_json::Value {
+        let value = serde_json::to_value(self).expect("a config always serialises");
+        campaign_identity(&value)
     }
 
     pub fn mean_diameter(&self) -> f64 {
@@ -244,29 +250,32 @@ impl DrumConfig {
     }
 
     /// Steps between frames at `rpm`, when one turn splits into a whole number of steps per frame.
-    pub fn steps_per_frame(&self, rpm: f64) -> Result<u64, ConfigError> {
+    pub fn steps_per_frame(&self, rpm: f64) -> Result<u64> {
         let period = 60.0 / rpm.abs();
         let exact = period / (self.protocol.n_frames as f64 * self.solver.dt);
         let rounded = exact.round();
         if rounded < 1.0 || (exact - rounded).abs() > 1e-6 * exact.max(1.0) {
-            return Err(ConfigError(format!(
-                "solver.dt = {}: one turn at {rpm} rpm over protocol.n_frames = {} frames is \
+            return Err(Error::config(
+                "solver.dt",
+                format!(
+                    "solver.dt = {}: one turn at {rpm} rpm over protocol.n_frames = {} frames is \
                  {exact:.4} steps per frame; allowed: a whole number (e.g. dt = {:.6e})",
-                self.solver.dt,
-                self.protocol.n_frames,
-                period / (self.protocol.n_frames as f64 * exact.round().max(1.0))
-            )));
+                    self.solver.dt,
+                    self.protocol.n_frames,
+                    period / (self.protocol.n_frames as f64 * exact.round().max(1.0))
+                ),
+            ));
         }
         Ok(rounded as u64)
     }
 
     /// Checks every field; returns the config unchanged when all are in range.
-    pub fn validated(self) -> Result<Self, ConfigError> {
+    pub fn validated(self) -> Result<Self> {
         self.validate()?;
         Ok(self)
     }
 
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub fn validate(&self) -> Result<()> {
         let finite = |field: &str, v: f64| {
             if v.is_finite() {
                 Ok(())
@@ -332,13 +341,15 @@ impl DrumConfig {
         positive("grains.density", g.density)?;
         match (g.n, g.fill) {
             (Some(_), Some(_)) => {
-                return Err(ConfigError(
-                    "grains.n and grains.fill: give one of them, not both".into(),
+                return Err(Error::config(
+                    "grains.n",
+                    "grains.n and grains.fill: give one of them, not both",
                 ));
             }
             (None, None) => {
-                return Err(ConfigError(
-                    "grains.n: missing (or give grains.fill)".into(),
+                return Err(Error::config(
+                    "grains.n",
+                    "grains.n: missing (or give grains.fill)",
                 ));
             }
             (Some(n), None) => {
@@ -450,6 +461,37 @@ impl DrumConfig {
     }
 }
 
+/// Fields of a resolved config that two runs of one campaign may differ in: `drum.rpm` and
+/// `protocol.runs` may grow (more speeds, more runs); `solver.threads` and
+/// `protocol.checkpoint_s` do not change the records (protocol tests check it bit for bit);
+/// `preset` is a name.
+pub const NOT_IN_IDENTITY: &[&[&str]] = &[
+    &["drum", "rpm"],
+    &["protocol", "runs"],
+    &["solver", "threads"],
+    &["protocol", "checkpoint_s"],
+    &["preset"],
+];
+
+/// The campaign identity of a resolved config (as JSON): the config without
+/// [`NOT_IN_IDENTITY`]. The one definition: Python's `drumrheo.sim.identity` checks
+/// `DIR/config.toml` with it (through `_core.campaign_identity`), and a checkpoint stores it to
+/// refuse another campaign's run. Missing fields are ignored, so it applies to any JSON object.
+pub fn campaign_identity(config: &serde_json::Value) -> serde_json::Value {
+    let mut out = config.clone();
+    for path in NOT_IN_IDENTITY {
+        let (last, parents) = path.split_last().expect("non-empty paths");
+        let mut node = Some(&mut out);
+        for key in parents {
+            node = node.and_then(|n| n.get_mut(*key));
+        }
+        if let Some(serde_json::Value::Object(map)) = node {
+            map.remove(*last);
+        }
+    }
+    out
+}
+
 fn one_line(text: &str) -> String {
     text.split_whitespace().collect::<Vec<_>>().join(" ")
 }
@@ -518,11 +560,11 @@ mod tests {
 
     #[test]
     fn bad_fields_name_field_value_and_range() {
-        let err = DrumConfig::preset("nope").unwrap_err().0;
+        let err = DrumConfig::preset("nope").unwrap_err().to_string();
         assert!(err.contains("preset") && err.contains("paper"), "{err}");
         let mut c = DrumConfig::preset("quick").unwrap();
         c.grains.d_min = -1e-3;
-        let err = c.validate().unwrap_err().0;
+        let err = c.validate().unwrap_err().to_string();
         assert!(
             err.starts_with("grains.d_min = -0.001") && err.contains("> 0"),
             "{err}"
@@ -530,18 +572,24 @@ mod tests {
         let mut c = DrumConfig::preset("quick").unwrap();
         c.grains.n = None;
         c.grains.fill = Some(1.2);
-        let err = c.validate().unwrap_err().0;
+        let err = c.validate().unwrap_err().to_string();
         assert!(
             err.contains("grains.fill") && err.contains("0 < fill < 1"),
             "{err}"
         );
         let mut c = DrumConfig::preset("quick").unwrap();
         c.contact.mu = f64::NAN;
-        assert!(c.validate().unwrap_err().0.contains("contact.mu = NaN"));
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("contact.mu = NaN"));
         let mut c = DrumConfig::preset("quick").unwrap();
         c.solver.dt = 0.01;
-        assert!(c.validate().unwrap_err().0.contains("ΩR·dt"));
-        let err = DrumConfig::from_toml("[grains]\nradius = 3").unwrap_err().0;
+        assert!(c.validate().unwrap_err().to_string().contains("ΩR·dt"));
+        let err = DrumConfig::from_toml("[grains]\nradius = 3")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("radius"), "{err}");
     }
 
@@ -559,5 +607,26 @@ mod tests {
         assert_ne!(a, run_seed(1, 2.0, 0));
         assert_ne!(a, run_seed(2, 6.0, 0));
         assert_eq!(a, run_seed(1, 6.0, 0));
+    }
+
+    #[test]
+    fn campaign_identity_drops_only_the_growable_and_ignored_fields() {
+        let c = DrumConfig::preset("quick").unwrap();
+        let id = c.campaign_identity();
+        assert!(id.get("preset").is_none());
+        assert!(id["drum"].get("rpm").is_none() && id["protocol"].get("runs").is_none());
+        assert!(id["solver"].get("threads").is_none());
+        assert!(id["protocol"].get("checkpoint_s").is_none());
+        assert_eq!(id["grains"], serde_json::to_value(&c.grains).unwrap());
+        let mut grown = c.clone();
+        grown.drum.rpm.push(3.0);
+        grown.protocol.runs += 4;
+        grown.solver.threads = 2;
+        grown.protocol.checkpoint_s = 7.0;
+        grown.preset = None;
+        assert_eq!(grown.campaign_identity(), id);
+        let mut other = c.clone();
+        other.contact.mu /= 2.0;
+        assert_ne!(other.campaign_identity(), id);
     }
 }

@@ -9,16 +9,17 @@ use rand_core::Rng;
 use rand_pcg::Pcg64Mcg;
 
 use drumrheo_engine::grains::GrainSet;
-use drumrheo_engine::{EngineError, World};
+use drumrheo_engine::World;
 
-use crate::config::{engine_params, rng_from_seed, ConfigError, DrumConfig};
+use crate::config::{engine_params, rng_from_seed, DrumConfig};
+use crate::error::{Error, Result};
 
 fn uniform(rng: &mut Pcg64Mcg) -> f64 {
     (rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
 }
 
 /// Places `config.n_grains()` disks without overlap in the lower part of the drum.
-pub fn pack(config: &DrumConfig, rng: &mut Pcg64Mcg) -> Result<GrainSet, ConfigError> {
+pub fn pack(config: &DrumConfig, rng: &mut Pcg64Mcg) -> Result<GrainSet> {
     let n = config.n_grains() as usize;
     let big_r = config.drum.radius;
     let (d_min, d_max) = (config.grains.d_min, config.grains.d_max);
@@ -31,10 +32,13 @@ pub fn pack(config: &DrumConfig, rng: &mut Pcg64Mcg) -> Result<GrainSet, ConfigE
     while total < n {
         let y = -reach + k as f64 * row_h;
         if y > reach {
-            return Err(ConfigError(format!(
+            return Err(Error::config(
+                "grains.n",
+                format!(
                 "grains.n = {n}: only {total} disks of d_max = {d_max} fit in a drum of radius \
                  {big_r} m; allowed: fewer disks or a larger drum"
-            )));
+            ),
+            ));
         }
         let half = (reach * reach - y * y).max(0.0).sqrt();
         let offset = if k % 2 == 0 { 0.0 } else { 0.5 * s };
@@ -79,7 +83,7 @@ pub fn pack(config: &DrumConfig, rng: &mut Pcg64Mcg) -> Result<GrainSet, ConfigE
 }
 
 /// The world of one run: packed from `seed`, drum at rest, ready to settle.
-pub fn build_world(config: &DrumConfig, seed: u64) -> Result<World, ConfigError> {
+pub fn build_world(config: &DrumConfig, seed: u64) -> Result<World> {
     config.validate()?;
     let mut rng = rng_from_seed(seed);
     let grains = pack(config, &mut rng)?;
@@ -143,7 +147,7 @@ pub fn settle(
     world: &mut World,
     config: &DrumConfig,
     mut on_progress: impl FnMut(f64) -> bool,
-) -> Result<SettleReport, EngineError> {
+) -> Result<SettleReport> {
     let saved_omega = world.drum.map_or(0.0, |d| d.omega);
     world.set_drum_omega(0.0);
     let criterion = SettleCriterion::new(world, config);
@@ -207,6 +211,6 @@ mod tests {
         let mut config = DrumConfig::preset("quick").unwrap();
         config.grains.n = Some(950);
         let err = build_world(&config, 1).err().expect("must fail");
-        assert!(err.0.contains("grains.n = 950"), "{}", err.0);
+        assert!(err.to_string().contains("grains.n = 950"), "{err}");
     }
 }

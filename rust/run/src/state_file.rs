@@ -17,9 +17,12 @@ use serde::{Deserialize, Serialize};
 
 const MAGIC: &[u8; 16] = b"DRUMRHEO-STATE-1";
 
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("state file: {0}")]
-pub struct SnapshotError(pub String);
+use crate::error::{Error, Result};
+
+/// A damaged snapshot: `Error::State`, displayed as `state file: <why>`.
+fn damaged(why: impl Into<String>) -> Error {
+    Error::State(why.into())
+}
 
 #[derive(Serialize, Deserialize)]
 struct Header {
@@ -32,7 +35,8 @@ struct Header {
     n_cache: u64,
 }
 
-fn fnv1a(bytes: &[u8]) -> u64 {
+/// FNV-1a 64: the checksum of state files and checkpoints.
+pub(crate) fn fnv1a(bytes: &[u8]) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for &b in bytes {
         h ^= b as u64;
@@ -45,7 +49,7 @@ pub fn save(world: &World) -> Vec<u8> {
     encode(world.snapshot())
 }
 
-pub fn restore(bytes: &[u8]) -> Result<World, SnapshotError> {
+pub fn restore(bytes: &[u8]) -> Result<World> {
     decode(bytes).map(World::from_snapshot)
 }
 
@@ -99,23 +103,20 @@ struct Reader<'a> {
 }
 
 impl Reader<'_> {
-    fn take(&mut self, n: usize) -> Result<&[u8], SnapshotError> {
+    fn take(&mut self, n: usize) -> Result<&[u8]> {
         let end = self.pos.checked_add(n).filter(|&e| e <= self.bytes.len());
-        let end = end.ok_or_else(|| SnapshotError("truncated".into()))?;
+        let end = end.ok_or_else(|| damaged("truncated"))?;
         let s = &self.bytes[self.pos..end];
         self.pos = end;
         Ok(s)
     }
-    fn u64(&mut self) -> Result<u64, SnapshotError> {
+    fn u64(&mut self) -> Result<u64> {
         Ok(u64::from_le_bytes(
             self.take(8)?.try_into().expect("8 bytes"),
         ))
     }
-    fn f64s(&mut self, n: usize) -> Result<Vec<f64>, SnapshotError> {
-        let raw = self.take(
-            n.checked_mul(8)
-                .ok_or_else(|| SnapshotError("size".into()))?,
-        )?;
+    fn f64s(&mut self, n: usize) -> Result<Vec<f64>> {
+        let raw = self.take(n.checked_mul(8).ok_or_else(|| damaged("size"))?)?;
         Ok(raw
             .chunks_exact(8)
             .map(|c| f64::from_le_bytes(c.try_into().expect("8")))
@@ -123,16 +124,14 @@ impl Reader<'_> {
     }
 }
 
-fn decode(bytes: &[u8]) -> Result<Snapshot, SnapshotError> {
+fn decode(bytes: &[u8]) -> Result<Snapshot> {
     if bytes.len() < MAGIC.len() + 16 || &bytes[..MAGIC.len()] != MAGIC {
-        return Err(SnapshotError(
-            "not a drumrheo state file (bad magic)".into(),
-        ));
+        return Err(damaged("not a drumrheo state file (bad magic)"));
     }
     let (body, tail) = bytes.split_at(bytes.len() - 8);
     if fnv1a(body) != u64::from_le_bytes(tail.try_into().expect("8 bytes")) {
-        return Err(SnapshotError(
-            "checksum mismatch: the file is damaged or truncated".into(),
+        return Err(damaged(
+            "checksum mismatch: the file is damaged or truncated",
         ));
     }
     let mut r = Reader {
@@ -140,14 +139,11 @@ fn decode(bytes: &[u8]) -> Result<Snapshot, SnapshotError> {
         pos: MAGIC.len(),
     };
     let len = r.u64()? as usize;
-    let header: Header = serde_json::from_slice(r.take(len)?)
-        .map_err(|e| SnapshotError(format!("bad header: {e}")))?;
+    let header: Header =
+        serde_json::from_slice(r.take(len)?).map_err(|e| damaged(format!("bad header: {e}")))?;
     let n = header.n_grains as usize;
     let id: Vec<u32> = r
-        .take(
-            n.checked_mul(4)
-                .ok_or_else(|| SnapshotError("size".into()))?,
-        )?
+        .take(n.checked_mul(4).ok_or_else(|| damaged("size"))?)?
         .chunks_exact(4)
         .map(|c| u32::from_le_bytes(c.try_into().expect("4")))
         .collect();
@@ -170,7 +166,7 @@ fn decode(bytes: &[u8]) -> Result<Snapshot, SnapshotError> {
         cache.push((k, v[0], v[1]));
     }
     if r.pos != body.len() {
-        return Err(SnapshotError("trailing bytes".into()));
+        return Err(damaged("trailing bytes"));
     }
     Ok(Snapshot {
         params: header.params,

@@ -1,4 +1,4 @@
-//! The engine cases of PHYSICS.md §6, each against its analytic value.
+//! The engine cases of docs/physics.md §6, each against its analytic value.
 
 use drumrheo_engine::grains::GrainSet;
 use drumrheo_engine::{EngineParams, World};
@@ -68,7 +68,7 @@ fn resting_disk_keeps_its_gap_and_carries_its_weight() {
         w.step().unwrap();
         let gap = big_r - w.grains.y[0].abs() - r;
         assert!((gap - gap0).abs() < 1e-6 * d, "gap drift {}", gap - gap0);
-        // R_n / h = m g (PHYSICS.md §6), to solver round-off.
+        // R_n / h = m g (docs/physics.md §6), to solver round-off.
         let f_n = w.contacts().r_n[0] / w.params.dt;
         assert!(
             (f_n - m * 9.81).abs() < 1e-9 * m * 9.81,
@@ -273,7 +273,7 @@ fn small_drum_rolls_continuously_with_a_steady_surface() {
 
 #[test]
 fn paper_packing_settles_with_the_free_surface_near_the_centre() {
-    // PHYSICS.md §1: 7183 disks cover 0.775 of half the drum, so at a settled bulk volume
+    // docs/physics.md §1: 7183 disks cover 0.775 of half the drum, so at a settled bulk volume
     // fraction near 0.8 the free surface passes near the centre (measured: about −4 d, i.e.
     // −0.06 R, at ν ≈ 0.84).
     let config = DrumConfig::preset("paper").unwrap();
