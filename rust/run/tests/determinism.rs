@@ -82,6 +82,6 @@ fn damaged_state_files_are_refused() {
     assert!(snapshot::restore(&bytes[..n - 100]).is_err());
     bytes[n / 2] ^= 1;
     let err = snapshot::restore(&bytes).err().unwrap();
-    assert!(err.0.contains("checksum"), "{}", err.0);
+    assert!(err.to_string().contains("checksum"), "{err}");
     assert!(snapshot::restore(b"PAR1 not a state").is_err());
 }
