@@ -18,6 +18,7 @@ __all__ = [
     "World",
     "__version__",
     "campaign_identity",
+    "checkpoint_progress",
     "config_to_toml",
     "field_sums",
     "preset_json",
@@ -89,18 +90,17 @@ def run_protocol(
     progress: Callable[[dict[str, Any]], Any] | None = None,
     progress_s: float = 0.25,
 ) -> dict[str, Any]: ...
+def checkpoint_progress(path: str | os.PathLike[str]) -> dict[str, Any]: ...
 
-# --- the analysis' accumulate kernel (rust/field_sums.rs) ----------------------------------------
-# Both return numpy arrays by name, and "timing": {"decode_s", "kernel_s", "items",
-# "arrow_items"}. ``decoder``: "auto" (the kernel's page decoder where it applies) or "arrow"
-# (arrow-rs' reader everywhere, the reference the tests compare it with).
+# --- the analysis' accumulate kernel (rust/fields/src/field_sums.rs) ------------------------------
+# Both return numpy arrays by name, and "timing": {"decode_s", "kernel_s", "items"} (CPU seconds
+# reading and decoding Parquet, in the row kernel; work items).
 
 def surface_sums(
     paths: Sequence[str | os.PathLike[str]],
     runs: Sequence[int],
     mean_diameter: float,
     threads: int = 0,
-    decoder: str = "auto",
 ) -> dict[str, Any]: ...
 def field_sums(
     paths: Sequence[str | os.PathLike[str]],
@@ -112,5 +112,4 @@ def field_sums(
     cell: float,
     exact: bool = True,
     threads: int = 0,
-    decoder: str = "auto",
 ) -> dict[str, Any]: ...

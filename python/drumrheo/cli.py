@@ -10,7 +10,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from drumrheo.errors import DrumrheoError
+from drumrheo.errors import ConfigError, DrumrheoError
 
 
 def _rpm_list(text: str) -> list[float]:
@@ -71,6 +71,8 @@ def _build_parser() -> argparse.ArgumentParser:
 
     fig = sub.add_parser("figures", help="figures 1-6 and report.html from analysis results")
     fig.add_argument("results", type=Path)
+    fig.add_argument("--dataset", type=Path, help="dataset of the run-health figure (default: "
+                     "the one the results were computed from)")
 
     rep = sub.add_parser("reproduce", help="simulate, analyze, figures and report in one go")
     rep.add_argument("--preset", required=True, help="quick or paper")
@@ -80,8 +82,50 @@ def _build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_tls(rep)
 
-    info = sub.add_parser("info", help="summarise a dataset: speeds, runs, frames, sizes")
+    imp = sub.add_parser("import", help="another code's output as one run of a dataset")
+    imp.add_argument("format", choices=["lammps"], help="lammps: LAMMPS/LIGGGHTS text dumps")
+    imp.add_argument("source", type=Path, help="the grains dump (dump custom, plain or .gz)")
+    imp.add_argument("dataset", type=Path, help="dataset directory to write into")
+    imp.add_argument("--rpm", type=float, required=True, help="signed drum speed, rpm (CCW +)")
+    imp.add_argument("--run", type=int, default=0, help="run index (default 0)")
+    imp.add_argument("--drum-radius", type=float, required=True, help="drum radius, m")
+    imp.add_argument("--density", type=float, required=True, help="grain density, kg/m^3")
+    imp.add_argument("--mean-diameter", type=float, help="m (default: from the first frame)")
+    imp.add_argument("--gravity", type=float, default=9.81, help="m/s^2, along -y")
+    imp.add_argument("--dt", type=float, help="time step, s (gives the t column)")
+    imp.add_argument("--pairs", type=Path, help="dump local of property/local patom1 patom2 "
+                     "+ pair/local dist fx fy [p1 p2]")
+    imp.add_argument("--stress", help="per-atom stress columns xx,yy,xy (e.g. "
+                     "c_stress[1],c_stress[2],c_stress[4])")
+    imp.add_argument("--wall", help="wall-contact columns fx,fy,cx,cy (e.g. "
+                     "f_wall[2],f_wall[3],f_wall[5],f_wall[6])")
+
+    exp = sub.add_parser("export", help="runs' grains for ParaView (.pvd of .vtu) or OVITO "
+                         "(extended XYZ)")
+    exp.add_argument("dataset", type=Path)
+    exp.add_argument("--vtk", action="store_true", help="a .pvd time series of .vtu frames")
+    exp.add_argument("--xyz", action="store_true", help="an extended-XYZ trajectory")
+    exp.add_argument("--rpm", type=float, help="one speed (default: every speed)")
+    exp.add_argument("--run", type=int, help="one run (default: every complete run)")
+    exp.add_argument("--out", type=Path, help="output directory (default DATASET/views)")
+
+    mov = sub.add_parser("movie", help="one run as an animation of the grains in the drum")
+    mov.add_argument("dataset", type=Path)
+    mov.add_argument("--rpm", type=float, help="the speed (needed with several speeds)")
+    mov.add_argument("--run", type=int, help="the run (default: the speed's first)")
+    mov.add_argument("--color", default="speed",
+                     help="speed (drum frame), pressure (per grain) or mu (μ(I) departure of "
+                     "the grain's cell, from `drumrheo analyze`); default speed")
+    mov.add_argument("--out", type=Path, help=".mp4 (needs ffmpeg) or .gif (default "
+                     "DATASET/views/movie-rpm=<rpm>-run=<run>-<color>.mp4, .gif without ffmpeg)")
+    mov.add_argument("--fps", type=int, default=10, help="frames per second (default 10)")
+    mov.add_argument("--frames", type=int, help="only the first FRAMES frames")
+    mov.add_argument("--results", type=Path, help="analysis results for --color mu "
+                     "(default DATASET/results)")
+
+    info = sub.add_parser("info", help="a dataset's runs (complete, in flight, missing), sizes")
     info.add_argument("dataset", type=Path)
+    info.add_argument("--json", action="store_true", help="print the info as JSON")
     return parser
 
 
@@ -118,7 +162,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.command == "figures":
         from drumrheo.report.render import render_figures
 
-        report = render_figures(args.results)
+        report = render_figures(args.results, args.dataset)
         print(f"report: {report}")
         return 0
     if args.command == "reproduce":
@@ -136,10 +180,58 @@ def _run(args: argparse.Namespace) -> int:
         )
         print(f"report: {report}")
         return 0
+    if args.command == "import":
+        from drumrheo.data.importers.lammps import import_lammps
+
+        def names(text: str | None, flag: str, n: int) -> list[str] | None:
+            if text is None:
+                return None
+            parts = [p.strip() for p in text.split(",") if p.strip()]
+            if len(parts) != n:
+                raise ConfigError(f"{flag} = {text!r}: allowed {n} comma-separated column names")
+            return parts
+
+        manifest = import_lammps(
+            args.source, args.dataset, rpm=args.rpm, run=args.run,
+            drum_radius=args.drum_radius, density=args.density,
+            mean_diameter=args.mean_diameter, gravity=args.gravity, dt=args.dt,
+            pairs=args.pairs, stress=names(args.stress, "--stress", 3),
+            wall=names(args.wall, "--wall", 4))
+        print(f"imported into {manifest}")
+        return 0
+    if args.command == "export":
+        if not (args.vtk or args.xyz):
+            raise ConfigError("export: give --vtk, --xyz or both")
+        written = []
+        if args.vtk:
+            from drumrheo.report.vtk import export_vtk
+
+            written += export_vtk(args.dataset, args.out, rpm=args.rpm, run=args.run)
+        if args.xyz:
+            from drumrheo.report.xyz import export_xyz
+
+            written += export_xyz(args.dataset, args.out, rpm=args.rpm, run=args.run)
+        for path in written:
+            print(path)
+        return 0
+    if args.command == "movie":
+        from drumrheo.report.movie import make_movie
+
+        if args.frames is not None and args.frames < 1:
+            raise ConfigError(f"--frames {args.frames}: allowed ≥ 1")
+        print(make_movie(args.dataset, args.rpm, args.run, color=args.color, out=args.out,
+                         fps=args.fps, results=args.results, frames=args.frames))
+        return 0
     if args.command == "info":
         from drumrheo.data.info import dataset_info, format_info
 
-        print(format_info(dataset_info(args.dataset)))
+        info = dataset_info(args.dataset)
+        if args.json:
+            import json
+
+            print(json.dumps(info, indent=1))
+        else:
+            print(format_info(info))
         return 0
     raise AssertionError(args.command)
 

@@ -1,8 +1,8 @@
-"""Grain-scale Eulerian fields (PHYSICS.md §4), in data-flow order:
+"""Grain-scale Eulerian fields (docs/physics.md §4), in data-flow order:
 
 - `sums`: the additive per-(speed, run, cell) sums and what each speed's pass measured (the leaf);
 - `reference` / `native`: the two kernels that compute them from the Parquet rows (polars
-  expressions; the compiled kernel of rust/field_sums.rs);
+  expressions; the compiled kernel of rust/fields/src/field_sums);
 - `surface`: the free surface that defines the analysis frame;
 - `accumulate`: both passes over every speed of a dataset;
 - `tensors`: from the sums to the fields on the grid (numpy);
@@ -11,8 +11,9 @@
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from drumrheo._lazy import lazy_getattr
 
 if TYPE_CHECKING:
     from drumrheo.fields.grain_scale import GrainScaleFields, grain_scale_fields
@@ -30,8 +31,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    return getattr(importlib.import_module(module), name)
+__getattr__ = lazy_getattr(__name__, _EXPORTS)

@@ -1,4 +1,4 @@
-//! `World`: the grains, the walls and the Moreau–Jean θ-step (PHYSICS.md §2.1).
+//! `World`: the grains, the walls and the Moreau–Jean θ-step (docs/physics.md §2.1).
 //!
 //! `World::step` reads like the specification, one stage per call, in order:
 //! keep v_k → free velocities → predicted configuration q̃ → detection at q̃ → local frames,
@@ -53,6 +53,17 @@ impl EngineParams {
             relaxation: self.relaxation,
         }
     }
+}
+
+/// Which NLGS sweep [`World::step`] runs. Both give the same bits (docs/physics.md §2.5); the
+/// choice exists so tests can pin that on whole runs.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum SolverPath {
+    /// The blocked 4-lane sweep where the CPU has AVX2, else the scalar one.
+    #[default]
+    Fastest,
+    /// The scalar sweep, one contact at a time.
+    Scalar,
 }
 
 /// Why a run stopped: always names the step and the grain or contact at fault.
@@ -144,6 +155,7 @@ pub struct World {
     pub(crate) contacts: ContactSet,
     solver_contacts: Vec<SolverContact>,
     solver_workspace: solver::Workspace,
+    solver_path: SolverPath,
     bodies: Vec<BodyVel>,
     grid: CellGrid,
     pairs: Vec<(u32, u32)>,
@@ -181,6 +193,7 @@ impl World {
             contacts: ContactSet::default(),
             solver_contacts: Vec::new(),
             solver_workspace: solver::Workspace::default(),
+            solver_path: SolverPath::default(),
             bodies: Vec::new(),
             grid: CellGrid::default(),
             pairs: Vec::new(),
@@ -208,6 +221,10 @@ impl World {
         if let Some(d) = self.drum.as_mut() {
             d.omega = omega;
         }
+    }
+
+    pub fn set_solver_path(&mut self, path: SolverPath) {
+        self.solver_path = path;
     }
 
     pub fn step_count(&self) -> u64 {
@@ -253,12 +270,18 @@ impl World {
         self.prepare_contacts();
         self.warm_start();
         let t2 = Instant::now();
-        let report = solver::solve(
-            &mut self.solver_contacts,
-            &mut self.bodies,
-            &self.params.solver_settings(),
-            &mut self.solver_workspace,
-        );
+        let settings = self.params.solver_settings();
+        let report = match self.solver_path {
+            SolverPath::Fastest => solver::solve(
+                &mut self.solver_contacts,
+                &mut self.bodies,
+                &settings,
+                &mut self.solver_workspace,
+            ),
+            SolverPath::Scalar => {
+                solver::solve_scalar(&mut self.solver_contacts, &mut self.bodies, &settings)
+            }
+        };
         let t3 = Instant::now();
         self.update_velocities();
         self.integrate_positions();
@@ -328,11 +351,9 @@ impl World {
     /// that share no grain, so blocks fill up, and with 16 streams block b + 1 comes from other
     /// streams than block b: the CPU overlaps them instead of waiting for the previous block's
     /// velocity writes. Each stream keeps the bottom-up spatial order. The order depends on the
-    /// scene only (not on threads). Measured on the flowing paper drum (LMGC90 settings, the
-    /// blocked AVX2 sweep, alternating runs on a loaded machine): 6.8 ns per contact update with
-    /// 4 streams, 5.4 with 8, 4.3 with 16, no better with 32 or 64; sweeps per step unchanged
-    /// (971 / 975 / 969 / 984 / 962 over the same 100 steps), and the quick drum's surface
-    /// statistics the same with 4 or 16 (seeds 7–12: mean angle 25.2–29.1° vs 26.7–28.9°).
+    /// scene only (not on threads). 16 streams because fewer were measurably slower per
+    /// contact update and more were no faster, with the sweeps per step and the surface
+    /// statistics unchanged (measured: see benchmarks/README.md, "Sweep order").
     fn interleave_pairs(&mut self) {
         const SWEEP_STREAMS: usize = 16;
         let n = self.pairs.len();
@@ -356,7 +377,7 @@ impl World {
     }
 
     /// Local frames, gaps, Delassus diagonals and constant velocity terms of the active
-    /// contacts; wall contacts first (PHYSICS.md §2.5), then grain pairs in sweep order.
+    /// contacts; wall contacts first (docs/physics.md §2.5), then grain pairs in sweep order.
     fn prepare_contacts(&mut self) {
         let n = self.grains.len();
         let wall_body = n as u32;

@@ -132,8 +132,19 @@ fn run_protocol<'py>(
         .call_method1("loads", (json.to_string(),))?)
 }
 
+/// Where the run of the checkpoint at `path` is, as of that checkpoint (phase, step,
+/// steps_total, sim_time_s, frames, n_frames, wall_s, sessions, eta_s), as a dict; a file that
+/// is not a readable checkpoint raises DatasetError naming it.
+#[pyfunction]
+fn checkpoint_progress<'py>(py: Python<'py>, path: PathBuf) -> Result<Bound<'py, PyAny>> {
+    let progress = protocol::checkpoint_progress(&path)?;
+    let json = serde_json::to_string(&progress).expect("a progress always serialises");
+    Ok(py.import("json")?.call_method1("loads", (json,))?)
+}
+
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(run_protocol, m)?)?;
+    m.add_function(wrap_pyfunction!(checkpoint_progress, m)?)?;
     m.add("SCHEMA_VERSION", protocol::SCHEMA_VERSION)?;
     Ok(())
 }

@@ -42,6 +42,7 @@ mod summary;
 #[cfg(test)]
 mod tests;
 
+pub use checkpoint::{checkpoint_progress, CheckpointProgress};
 pub use machine::{run, Control, Progress};
 pub use plan::{run_metadata, Phase, RunPaths, RunSpec};
 pub use summary::{

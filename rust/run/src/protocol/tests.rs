@@ -11,9 +11,6 @@ use crate::error::ErrorKind;
 use crate::packing::{build_world, settle};
 use crate::records::Table;
 
-use super::*;
-use crate::packing::settle;
-
 /// A small drum (≈ 60 disks) and a short protocol: a run in well under a second.
 /// The run's files in a layout of the test's own (the engine writes where it is told): a
 /// directory per table and the checkpoint beside them.
@@ -125,9 +122,12 @@ fn stopped_runs_resume_to_identical_files() {
         (Phase::Recording, 3 * 125 + 17),
         (Phase::Recording, 8 * 125 + 1),
     ];
+    let mut planned_after_settling = None;
     for (phase, after) in stops {
         let mut first: Option<u64> = None;
+        let mut last: Option<Progress> = None;
         let outcome = run(&spec, |p| {
+            last = Some(*p);
             if p.phase != phase {
                 return Control::Continue;
             }
@@ -146,6 +146,21 @@ fn stopped_runs_resume_to_identical_files() {
         // Nothing partial is left that reads as a part.
         let ckpt = &spec.paths.checkpoint;
         assert!(ckpt.exists());
+        // What `drumrheo info` reads: the plan the run itself reported, and no step beyond
+        // where it stopped (in the recording the checkpoint is the last part close).
+        let seen = last.unwrap();
+        let progress = checkpoint_progress(ckpt).unwrap();
+        assert_eq!(progress.steps_total, seen.total_steps, "{progress:?} {seen:?}");
+        assert!(progress.step <= seen.step && progress.step > 0, "{progress:?} {seen:?}");
+        if phase == Phase::Recording {
+            assert_eq!(progress.frames % spec.config.protocol.frames_per_part, 0);
+        } else {
+            assert_eq!((progress.phase, progress.frames), (phase, 0), "{progress:?}");
+        }
+        assert!(progress.eta_s.is_some_and(|e| e > 0.0), "{progress:?}");
+        if phase != Phase::Settling {
+            planned_after_settling = Some(progress.steps_total);
+        }
         // The campaign grows while the run waits (more speeds and runs, another checkpoint
         // interval): the run resumes, and its files keep the metadata of its start.
         spec.config.drum.rpm = vec![24.0, 12.0];
@@ -155,6 +170,9 @@ fn stopped_runs_resume_to_identical_files() {
     spec.threads = 2; // threads never change results
     let s = completed(run(&spec, |_| Control::Continue).unwrap());
     assert!(s.timings.sessions >= 5, "{:?}", s.timings);
+    assert_eq!(Some(s.steps), planned_after_settling);
+    let done = checkpoint_progress(&spec.paths.checkpoint).unwrap();
+    assert_eq!((done.phase, done.step, done.eta_s), (Phase::Done, s.steps, None));
     let got = files_of(&spec);
     let names = |v: &[(String, Vec<u8>)]| v.iter().map(|f| f.0.clone()).collect::<Vec<_>>();
     assert_eq!(names(&got), names(&expected));
@@ -181,6 +199,11 @@ fn foreign_or_damaged_checkpoints_are_refused() {
     fs::write(&ckpt, &bytes).unwrap();
     let err = run(&spec, |_| Control::Continue).unwrap_err();
     assert!(err.to_string().contains("checksum"), "{err}");
+    for bad in [&b"DRUMRHEO-CKPT-01\xff\xff\xff\xff\xff\xff\xff\x7f{}"[..], b"", b"PAR1"] {
+        fs::write(ckpt, bad).unwrap();
+        let err = checkpoint_progress(ckpt).unwrap_err();
+        assert_eq!(err.kind(), ErrorKind::Checkpoint, "{err}");
+    }
     fs::remove_dir_all(root(&spec)).unwrap();
 }
 

@@ -146,9 +146,9 @@ fn stats_round_trip() {
             frame: frame[k],
             step: step[k],
             t: t[k],
-            phase: ["settling", "transient", "recording"]
+            phase: [Phase::Settling, Phase::Transient, Phase::Recording]
                 .into_iter()
-                .find(|p| *p == phase[k])
+                .find(|p| p.as_str() == phase[k])
                 .unwrap(),
             kinetic_energy: ke[k],
             active_contacts: active[k],
