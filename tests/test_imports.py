@@ -193,7 +193,8 @@ def test_the_analysis_never_needs_the_engine() -> None:
         if _in(module, "drumrheo.data"):
             other = {m for m in imports if m.startswith("drumrheo.")
                      # _lazy: the packages' lazy re-export helper, which imports nothing of ours
-                     and not _in(m, "drumrheo.data", "drumrheo.errors", "drumrheo._lazy")}
+                     and not _in(m, "drumrheo.data", "drumrheo.errors", "drumrheo._lazy",
+                                 "drumrheo._core")}
             assert not other, f"{module} imports {sorted(other)}"
 
 

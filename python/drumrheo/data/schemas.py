@@ -2,7 +2,7 @@
 
 This is the one place that spells the columns and their Arrow types; the pyarrow schemas, the
 checks of `drumrheo.data.dataset` and the writers of `drumrheo.data.synthetic` are derived from
-it. The Rust recorder (rust/run/src/recorder.rs) writes the same columns; tests/test_records.py
+it. The Rust recorder (rust/run/src/records/schema.rs) writes the same columns; tests/test_records.py
 checks that what it writes matches `SCHEMAS`.
 """
 
