@@ -12,7 +12,8 @@
    ``drumrheo.errors``, is not a circle).
 3. The layers: the analysis (`drumrheo.data`, `.fields`, `.rheology`, `.report`,
    `drumrheo.analysis`) never imports `drumrheo.sim`, `drumrheo.config` or `drumrheo.cli`, and
-   only `drumrheo.fields.native` touches `drumrheo._core` (its field kernel); `drumrheo.data`
+   only `drumrheo.fields.native` (its field kernel) and `drumrheo.data.checkpoint` (the
+   checkpoint is the engine's file, read by the engine) touch `drumrheo._core`; `drumrheo.data`
    imports no other layer. Here function-level imports count too.
 """
 
@@ -187,12 +188,13 @@ def test_the_analysis_never_needs_the_engine() -> None:
         imports = _all_imports(module)
         engine = {m for m in imports if _in(m, "drumrheo.sim", "drumrheo.config", "drumrheo.cli")}
         assert not engine, f"{module} imports {sorted(engine)}"
-        if module != "drumrheo.fields.native":
+        if module not in ("drumrheo.fields.native", "drumrheo.data.checkpoint"):
             assert "drumrheo._core" not in imports, f"{module} imports drumrheo._core"
         if _in(module, "drumrheo.data"):
             other = {m for m in imports if m.startswith("drumrheo.")
                      # _lazy: the packages' lazy re-export helper, which imports nothing of ours
-                     and not _in(m, "drumrheo.data", "drumrheo.errors", "drumrheo._lazy")}
+                     and not _in(m, "drumrheo.data", "drumrheo.errors", "drumrheo._lazy",
+                                 "drumrheo._core")}
             assert not other, f"{module} imports {sorted(other)}"
 
 

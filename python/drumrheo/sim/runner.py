@@ -29,11 +29,11 @@ from drumrheo.data.manifest import read_manifest, write_atomic
 from drumrheo.data.paths import (
     CONFIG_LOCK_NAME,
     DATASET_DIRS,
-    checkpoint_path,
     config_path,
     manifest_path,
     rpm_label,
     run_label,
+    run_paths,
 )
 from drumrheo.errors import ConfigError, DatasetError
 from drumrheo.sim.identity import grow, identity_difference
@@ -147,7 +147,8 @@ def run_one(
     if seed < 0:
         raise ConfigError(f"{name}: seed = {seed}: allowed an integer >= 0")
     mpath = manifest_path(out, rpm, run)
-    ckpt = checkpoint_path(out, rpm, run)
+    paths = run_paths(out, rpm, run)
+    ckpt = paths["checkpoint"]
     if overwrite:
         # The manifest goes first: from here on nothing of this run reads as complete.
         for path in (mpath, ckpt):
@@ -166,8 +167,9 @@ def run_one(
     t0 = time.time()
     result = dict(
         _core().run_protocol(
-            json.dumps(dict(config)), str(out), rpm, run, seed, int(threads), bool(contacts),
-            progress,
+            json.dumps(dict(config)), rpm, run, seed, label=name,
+            **{k: str(p) for k, p in paths.items()},
+            threads=int(threads), contacts=bool(contacts), progress=progress,
         )
     )
     if not result.get("complete"):
