@@ -9,8 +9,8 @@ use serde::{Deserialize, Serialize};
 use super::plan::{Phase, RunSpec};
 use super::position::Position;
 use crate::config::{campaign_identity, DrumConfig};
-use crate::packing::SettleCriterion;
 use crate::error::{Error, Result};
+use crate::packing::SettleCriterion;
 use crate::state_file::{self, fnv1a};
 use drumrheo_engine::World;
 

@@ -127,7 +127,7 @@ pub(super) fn summary(
         omega: plan.omega,
         run: spec.run,
         seed: spec.seed,
-        n_grains: n_grains,
+        n_grains,
         dt: spec.config.solver.dt,
         steps_per_frame: plan.steps_per_frame,
         transient_steps: plan.transient_steps,

@@ -58,7 +58,7 @@ fn files_of(spec: &RunSpec) -> Vec<(String, Vec<u8>)> {
     for table in [Table::Grains, Table::Contacts, Table::Stats] {
         let d = spec.paths.dir(table);
         let table = table.name();
-        let mut names: Vec<_> = fs::read_dir(&d)
+        let mut names: Vec<_> = fs::read_dir(d)
             .unwrap()
             .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
             .collect();
@@ -150,12 +150,22 @@ fn stopped_runs_resume_to_identical_files() {
         // where it stopped (in the recording the checkpoint is the last part close).
         let seen = last.unwrap();
         let progress = checkpoint_progress(ckpt).unwrap();
-        assert_eq!(progress.steps_total, seen.total_steps, "{progress:?} {seen:?}");
-        assert!(progress.step <= seen.step && progress.step > 0, "{progress:?} {seen:?}");
+        assert_eq!(
+            progress.steps_total, seen.total_steps,
+            "{progress:?} {seen:?}"
+        );
+        assert!(
+            progress.step <= seen.step && progress.step > 0,
+            "{progress:?} {seen:?}"
+        );
         if phase == Phase::Recording {
             assert_eq!(progress.frames % spec.config.protocol.frames_per_part, 0);
         } else {
-            assert_eq!((progress.phase, progress.frames), (phase, 0), "{progress:?}");
+            assert_eq!(
+                (progress.phase, progress.frames),
+                (phase, 0),
+                "{progress:?}"
+            );
         }
         assert!(progress.eta_s.is_some_and(|e| e > 0.0), "{progress:?}");
         if phase != Phase::Settling {
@@ -172,7 +182,10 @@ fn stopped_runs_resume_to_identical_files() {
     assert!(s.timings.sessions >= 5, "{:?}", s.timings);
     assert_eq!(Some(s.steps), planned_after_settling);
     let done = checkpoint_progress(&spec.paths.checkpoint).unwrap();
-    assert_eq!((done.phase, done.step, done.eta_s), (Phase::Done, s.steps, None));
+    assert_eq!(
+        (done.phase, done.step, done.eta_s),
+        (Phase::Done, s.steps, None)
+    );
     let got = files_of(&spec);
     let names = |v: &[(String, Vec<u8>)]| v.iter().map(|f| f.0.clone()).collect::<Vec<_>>();
     assert_eq!(names(&got), names(&expected));
@@ -193,13 +206,17 @@ fn foreign_or_damaged_checkpoints_are_refused() {
     assert_eq!(err.kind(), ErrorKind::Checkpoint);
     assert!(err.to_string().starts_with("rpm=24/run=0: "), "{err}");
     let ckpt = &spec.paths.checkpoint;
-    let mut bytes = fs::read(&ckpt).unwrap();
+    let mut bytes = fs::read(ckpt).unwrap();
     let mid = bytes.len() / 2;
     bytes[mid] ^= 1;
-    fs::write(&ckpt, &bytes).unwrap();
+    fs::write(ckpt, &bytes).unwrap();
     let err = run(&spec, |_| Control::Continue).unwrap_err();
     assert!(err.to_string().contains("checksum"), "{err}");
-    for bad in [&b"DRUMRHEO-CKPT-01\xff\xff\xff\xff\xff\xff\xff\x7f{}"[..], b"", b"PAR1"] {
+    for bad in [
+        &b"DRUMRHEO-CKPT-01\xff\xff\xff\xff\xff\xff\xff\x7f{}"[..],
+        b"",
+        b"PAR1",
+    ] {
         fs::write(ckpt, bad).unwrap();
         let err = checkpoint_progress(ckpt).unwrap_err();
         assert_eq!(err.kind(), ErrorKind::Checkpoint, "{err}");
