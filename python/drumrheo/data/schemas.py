@@ -2,8 +2,8 @@
 
 This is the one place that spells the columns and their Arrow types; the pyarrow schemas, the
 checks of `drumrheo.data.dataset` and the writers of `drumrheo.data.synthetic` are derived from
-it. The Rust recorder (rust/run/src/records/schema.rs) writes the same columns; tests/test_records.py
-checks that what it writes matches `SCHEMAS`.
+it. The Rust recorder (rust/run/src/records/schema.rs) writes the same columns;
+tests/test_records.py checks that what it writes matches `SCHEMAS`.
 """
 
 from __future__ import annotations
