@@ -166,13 +166,7 @@ mod tests {
         let mut x = Vec::new();
         let mut y = Vec::new();
         let mut r = Vec::new();
-        let mut s: u64 = 12345;
-        let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rnd = crate::test_rng::uniform(12345);
         for k in 0..3000 {
             x.push((k % 60) as f64 * 1.0e-3 + rnd() * 0.6e-3);
             y.push((k / 60) as f64 * 1.0e-3 + rnd() * 0.6e-3);

@@ -112,13 +112,7 @@ fn assert_bit_identical(
 /// A random bed: `n` grains, contacts between random pairs (so consecutive ones often share
 /// a body), a third of them against the wall body, closing and opening, sticking and sliding.
 fn random_bed(n: usize, n_contacts: usize, seed: u64) -> (Vec<SolverContact>, Vec<BodyVel>) {
-    let mut state = seed;
-    let mut uniform = move || {
-        state = state
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (state >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut uniform = crate::test_rng::uniform(seed);
     let wall = n as u32;
     let mut bodies: Vec<BodyVel> = (0..n)
         .map(|_| {

@@ -1,0 +1,93 @@
+//! What a step is told: the physical and numerical parameters ([`EngineParams`]) and the solver
+//! choices that change the bits of a run but not the law or the tolerance ([`SweepOptions`],
+//! [`SolverPath`]).
+
+use serde::{Deserialize, Serialize};
+
+use crate::solver::{QuadDefinition, SolverSettings};
+
+/// Numbers the step needs, resolved from a `DrumConfig` by `drumrheo-run` (or set directly by
+/// tests).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EngineParams {
+    pub dt: f64,
+    pub theta: f64,
+    /// Magnitude of gravity, m/s², along −y.
+    pub gravity: f64,
+    pub e_n: f64,
+    pub e_n_wall: f64,
+    pub e_t: f64,
+    pub mu: f64,
+    pub mu_wall: f64,
+    pub tol: f64,
+    pub check_every: u32,
+    pub max_checks: u32,
+    pub relaxation: f64,
+    /// Alert distance of the broad phase, m.
+    pub alert: f64,
+    pub resort_every: u32,
+    pub threads: u32,
+    pub max_speed: f64,
+    /// Mean diameter, m: the unit of overlaps in the statistics.
+    pub mean_diameter: f64,
+}
+
+impl EngineParams {
+    pub(crate) fn solver_settings(&self) -> SolverSettings {
+        SolverSettings {
+            tol: self.tol,
+            check_every: self.check_every,
+            max_checks: self.max_checks,
+            relaxation: self.relaxation,
+            quad: QuadDefinition::default(),
+        }
+    }
+}
+
+/// Direction of the sweep through the spatial slot order (docs/physics.md §2.7).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum SweepOrder {
+    /// Pairs in (i, j) slot order: slots follow the broad-phase cells, rows bottom-up.
+    #[default]
+    BottomUp,
+    /// The reverse: top row first.
+    TopDown,
+    /// A fresh permutation every step, from a hash of the step number.
+    Shuffled,
+}
+
+/// Solver choices that change the bits of a run (not the law or the tolerance).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SweepOptions {
+    pub order: SweepOrder,
+    /// Interleaved streams the ordered pair list is dealt into (1 = none).
+    pub streams: u32,
+    /// Wall contacts after the grain pairs instead of before.
+    pub walls_last: bool,
+    /// Start each step from the impulses the same contacts had at the end of the last one.
+    pub warm_start: bool,
+    pub quad: QuadDefinition,
+}
+
+impl Default for SweepOptions {
+    fn default() -> Self {
+        Self {
+            order: SweepOrder::BottomUp,
+            streams: 16,
+            walls_last: false,
+            warm_start: true,
+            quad: QuadDefinition::AfterSolve,
+        }
+    }
+}
+
+/// Which NLGS sweep [`World::step`] runs. Both give the same bits (docs/physics.md §2.5); the
+/// choice exists so tests can pin that on whole runs.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum SolverPath {
+    /// The blocked 4-lane sweep where the CPU has AVX2, else the scalar one.
+    #[default]
+    Fastest,
+    /// The scalar sweep, one contact at a time.
+    Scalar,
+}
