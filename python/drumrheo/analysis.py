@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from drumrheo.data.dataset import Dataset, open_dataset
 from drumrheo.data.info import dataset_info
 from drumrheo.data.paths import config_path, results_path
+from drumrheo.errors import ConfigError
 from drumrheo.fields.grain_scale import grain_scale_fields
 from drumrheo.report.results import (
     FIELDS_FILE,
@@ -24,6 +25,9 @@ from drumrheo.report.results import (
 )
 from drumrheo.rheology.fits import N_BOOT, rheology_fits
 from drumrheo.rheology.profiles import x0_slice
+
+#: Bootstrap resamples at most: each refits every speed, so a million is hours already.
+MAX_BOOT = 100_000
 
 
 def _progress_fn(progress: bool | Callable[[str], None]) -> Callable[[str], None] | None:
@@ -43,15 +47,22 @@ def analyze(
     progress: bool | Callable[[str], None] = False,
     n_boot: int = N_BOOT,
     figures: bool = True,
+    speeds: Sequence[float] | None = None,
 ) -> Path:
-    """Run the whole analysis; return the results directory (default DATASET/results)."""
+    """Run the whole analysis; return the results directory (default DATASET/results).
+
+    ``n_boot`` bootstrap resamples of the runs give the fits' confidence intervals; ``speeds``
+    restricts the analysis to these speeds of the dataset (default: all).
+    """
+    if isinstance(n_boot, bool) or not isinstance(n_boot, int) or not 0 <= n_boot <= MAX_BOOT:
+        raise ConfigError(f"n_boot = {n_boot!r}: allowed an integer from 0 to {MAX_BOOT}")
     say = _progress_fn(progress)
     ds = open_dataset(dataset)
     results = Path(out) if out is not None else results_path(ds.root)
     results.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     gsf = grain_scale_fields(ds, cell, strain_rate_convention=strain_rate_convention,
-                             progress=say)
+                             progress=say, speeds=speeds)
     t_fields = time.perf_counter() - t0
     gsf.write(results / FIELDS_FILE)
     x0_slice(gsf.fields).write_parquet(results / PROFILES_FILE)

@@ -68,6 +68,10 @@ def _build_parser() -> argparse.ArgumentParser:
         default="study",
         help="strain-rate convention: study (with 1/2) or jop",
     )
+    ana.add_argument("--rpm", type=_rpm_list, help="only these speeds, comma-separated "
+                     "(default: every speed of the dataset)")
+    ana.add_argument("--n-boot", type=int,
+                     help="bootstrap resamples of the runs for the fits' intervals (default 100)")
 
     fig = sub.add_parser("figures", help="figures 1-6 and report.html from analysis results")
     fig.add_argument("results", type=Path)
@@ -153,9 +157,11 @@ def _run(args: argparse.Namespace) -> int:
         return 0 if summary.ok else 1
     if args.command == "analyze":
         from drumrheo.analysis import analyze
+        from drumrheo.rheology.fits import N_BOOT
 
         results = analyze(
-            args.dataset, args.out, cell=args.cell, strain_rate_convention=args.convention
+            args.dataset, args.out, cell=args.cell, strain_rate_convention=args.convention,
+            n_boot=N_BOOT if args.n_boot is None else args.n_boot, speeds=args.rpm,
         )
         print(f"results written to {results}")
         return 0

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -38,6 +39,96 @@ def _merge(base: dict[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]
     return out
 
 
+# The type of every field of the Rust `DrumConfig` (rust/run/src/config.rs), so that a value of the
+# wrong type or beyond its integer width is reported with the field's name: the engine's JSON
+# decoder says only "expected u32 at line 1 column 87". Ranges are the engine's to check.
+# tests/test_config_fuzz.py asserts this table has exactly the fields of the presets.
+U32_MAX = 2**32 - 1
+U64_MAX = 2**64 - 1
+_F, _U32, _U64 = "f64", "u32", "u64"
+FIELD_TYPES: dict[str, dict[str, str]] = {
+    "drum": {"radius": _F, "rpm": "[f64]"},
+    "grains": {"n": "u32?", "fill": "f64?", "d_min": _F, "d_max": _F, "density": _F},
+    "contact": {"e_n": _F, "e_n_wall": _F, "e_t": _F, "mu": _F, "mu_wall": _F},
+    "solver": {
+        "dt": _F, "theta": _F, "tol": _F, "check_every": _U32, "max_checks": _U32,
+        "relaxation": _F, "alert_d": _F, "resort_every": _U32, "threads": _U32, "max_speed": _F,
+    },
+    "protocol": {
+        "runs": _U32, "seed": _U64, "n_frames": _U32, "transient_turns": _F, "settle_ke": _F,
+        "settle_min_s": _F, "settle_max_s": _F, "checkpoint_s": _F,
+        "frames_per_row_group": _U32, "frames_per_part": _U32,
+    },
+}
+_ALLOWED = {
+    _F: "a finite number",
+    _U32: f"an integer in [0, {U32_MAX}]",
+    _U64: f"an integer in [0, {U64_MAX}]",
+}
+
+
+def toml_key(key: Any) -> str:
+    """A key as TOML spells it: bare when it can be, quoted otherwise (an empty or odd key
+    must still be visible in a message)."""
+    text = str(key)
+    return text if re.fullmatch(r"[A-Za-z0-9_-]+", text) else json.dumps(text)
+
+
+def _shown(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _check_scalar(kind: str, value: Any, path: str) -> None:
+    if kind == _F:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{path} = {_shown(value)}: allowed {_ALLOWED[_F]}")
+        try:
+            finite = math.isfinite(value)
+        except OverflowError:  # an int beyond any float
+            finite = False
+        if not finite:
+            raise ConfigError(f"{path} = {_shown(value)}: allowed {_ALLOWED[_F]}")
+        return
+    top = U32_MAX if kind == _U32 else U64_MAX
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= top:
+        raise ConfigError(f"{path} = {_shown(value)}: allowed {_ALLOWED[kind]}")
+
+
+def check_types(config: Mapping[str, Any]) -> None:
+    """ConfigError (one line naming the field) for an unknown section or field, a section that
+    is not a table, or a value of the wrong type or beyond its integer width."""
+    sections = ", ".join(["preset", *FIELD_TYPES])
+    for section, body in config.items():
+        if section == "preset":
+            if body is not None and not isinstance(body, str):
+                raise ConfigError(f"preset = {_shown(body)}: allowed a preset name (a string)")
+            continue
+        fields = FIELD_TYPES.get(str(section))
+        if fields is None:
+            raise ConfigError(f"{toml_key(section)}: unknown section, allowed {sections}")
+        if not isinstance(body, Mapping):
+            raise ConfigError(
+                f"{section} = {_shown(body)}: allowed a table of {', '.join(fields)}"
+            )
+        for key, value in body.items():
+            path = f"{section}.{toml_key(key)}"
+            kind = fields.get(str(key))
+            if kind is None:
+                raise ConfigError(f"{path}: unknown field, allowed {', '.join(fields)}")
+            if kind.endswith("?"):
+                if value is None:
+                    continue
+                kind = kind[:-1]
+            if kind == "[f64]":
+                if not isinstance(value, list | tuple):
+                    raise ConfigError(f"{path} = {_shown(value)}: allowed a list of numbers")
+                for item in value:
+                    _check_scalar(_F, item, path)
+            else:
+                _check_scalar(kind, value, path)
+
+
 def _reject_nan(value: Any, path: str) -> None:
     # JSON has no NaN: say which field holds it instead of failing inside the encoder.
     if isinstance(value, float) and not math.isfinite(value):
@@ -54,9 +145,13 @@ def _parse_toml(path: Path) -> dict[str, Any]:
     import tomllib
 
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as err:
         raise ConfigError(f"config: cannot read {path}: {err.strerror}") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(
+            f"config: {path} is not UTF-8 text (byte {err.start}): allowed a TOML file"
+        ) from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError:
@@ -115,7 +210,7 @@ def load_config(source: ConfigSource = "quick", **overrides: Any) -> dict[str, A
             f"config: expected a preset name, a TOML path or a dict, got {type(source).__name__}"
         )
     merged = _merge(base, overrides)
-    _reject_nan(merged, "")
+    check_types(merged)
     try:
         return dict(json.loads(core.resolve_config_json(json.dumps(merged))))
     except ConfigError as err:

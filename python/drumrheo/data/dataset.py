@@ -70,6 +70,9 @@ def _check_columns(path: Path, table: str, schema: pa.Schema) -> None:
     column of the exact type (grains) or of the same kind, number or text (stats, contacts: cast
     when scanned); columns the contract does not know are allowed and left alone."""
     names = set(schema.names)
+    twice = sorted({n for n in schema.names if schema.names.count(n) > 1})
+    if twice:
+        raise DatasetError(f"{path}: column '{twice[0]}' appears more than once")
     missing = [c for c in REQUIRED_COLUMNS[table] if c not in names]
     if missing:
         raise DatasetError(
@@ -107,7 +110,7 @@ def _read_footer(path: Path, table: str) -> tuple[dict[str, Any], list[str]]:
         )
     try:
         meta = json.loads(raw)
-    except json.JSONDecodeError:
+    except (json.JSONDecodeError, UnicodeDecodeError):
         raise DatasetError(f"{path}: '{METADATA_KEY}' metadata is not valid JSON") from None
     if not isinstance(meta, dict):
         raise DatasetError(f"{path}: '{METADATA_KEY}' metadata is not a JSON object")

@@ -15,8 +15,9 @@ and applies the factors ρπ and π r²/d² per cell (linear, so the same sums t
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import polars as pl
@@ -81,6 +82,28 @@ def sums_from_raw(raw: pl.DataFrame, info: SpeedInfo, exact: bool) -> pl.DataFra
 
 
 
+def select_speeds(present: Sequence[float], wanted: Sequence[float] | None) -> list[float]:
+    """The speeds of ``present`` that ``wanted`` names (all when None), in dataset order;
+    ConfigError naming a speed that is not a number or not in the dataset."""
+    if wanted is None:
+        return list(present)
+    if isinstance(wanted, str | bytes) or not isinstance(wanted, Sequence) or not wanted:
+        raise ConfigError(f"speeds = {wanted!r}: allowed a non-empty list of the dataset's "
+                          f"speeds ({', '.join(rpm_label(r) for r in present)} rpm)")
+    labels = {rpm_label(r): r for r in present}
+    chosen = set()
+    for value in wanted:
+        label = None
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            with contextlib.suppress(OverflowError):
+                label = rpm_label(float(value)) if math.isfinite(value) else None
+        if label not in labels:
+            raise ConfigError(f"speeds: {value!r} rpm: allowed the dataset's speeds "
+                              f"({', '.join(labels)} rpm)")
+        chosen.add(labels[label])
+    return [r for r in present if r in chosen]
+
+
 def accumulate(
     dataset: str | Path | Dataset,
     cell: float = 1.0,
@@ -90,6 +113,7 @@ def accumulate(
     progress: Callable[[str], None] | None = None,
     kernel: str = "native",
     threads: int = 0,
+    speeds: Sequence[float] | None = None,
 ) -> CellSums:
     """Stream the grains of every complete run into per-(rpm, run, cell) sums.
 
@@ -97,7 +121,8 @@ def accumulate(
     it is measured from the data (see :func:`measure_surface`). ``nu_binning`` is ``"exact"``
     (disk–cell overlap areas) or ``"centre"`` (each grain's area in the cell of its centre).
     ``kernel`` is ``"native"`` (the compiled kernel; ``threads`` threads, 0 = all cores; the
-    result does not depend on it) or ``"polars"`` (the reference expressions).
+    result does not depend on it) or ``"polars"`` (the reference expressions). ``speeds``
+    restricts the analysis to these speeds of the dataset (default: all of them).
     """
     check_kernel(kernel)
     if not (isinstance(threads, int) and 0 <= threads <= 256):
@@ -108,10 +133,11 @@ def accumulate(
     if not (cell > 0 and math.isfinite(cell)):
         raise ConfigError(f"cell = {cell!r}: allowed a finite cell side > 0 (mean diameters)")
     ds = open_dataset(dataset)
+    wanted = select_speeds(ds.speeds, speeds)
     tables = []
-    speeds: dict[float, SpeedInfo] = {}
+    infos: dict[float, SpeedInfo] = {}
     rows = 0
-    for rpm in ds.speeds:
+    for rpm in wanted:
         if progress is not None:
             progress(f"rpm={rpm_label(rpm)}: surface")
         info = measure_surface(ds, speed_info(ds, rpm), kernel=kernel, threads=threads)
@@ -135,10 +161,10 @@ def accumulate(
         part = sums_from_raw(raw, info, exact)
         rows += int(part["n"].sum())
         tables.append(part.with_columns(pl.lit(rpm, pl.Float64).alias("rpm")))
-        speeds[rpm] = info
+        infos[rpm] = info
     sums = pl.concat(tables).select("rpm", "run", "ix", "iz", *SUM_COLUMNS).sort(
         "rpm", "run", "ix", "iz"
     )
-    return CellSums(sums=sums, speeds=speeds, cell=cell, source=str(ds.root), rows=rows,
+    return CellSums(sums=sums, speeds=infos, cell=cell, source=str(ds.root), rows=rows,
                     extras={"nu_binning": nu_binning, "kernel": kernel})
 

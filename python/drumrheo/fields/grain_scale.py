@@ -6,7 +6,7 @@ Sums (`drumrheo.fields.accumulate`), then the fields on the grid (`drumrheo.fiel
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -71,6 +71,7 @@ def grain_scale_fields(
     progress: Callable[[str], None] | None = None,
     kernel: str = "native",
     threads: int = 0,
+    speeds: Sequence[float] | None = None,
 ) -> GrainScaleFields:
     """Grain-scale Eulerian fields of every speed of a dataset (docs/physics.md §4).
 
@@ -80,13 +81,14 @@ def grain_scale_fields(
     ``kernel`` does the row-level work: ``"native"`` (compiled, rust/fields/src/field_sums;
     ``threads``
     threads, 0 = all cores) or ``"polars"`` (the reference expressions); see :func:`accumulate`.
+    ``speeds`` restricts the fields to these speeds of the dataset (default: all).
     """
     if strain_rate_convention not in CONVENTION_FACTOR:
         raise ConfigError(
             f"strain_rate_convention = {strain_rate_convention!r}: allowed 'study' or 'jop'"
         )
     sums = accumulate(dataset, cell, surface_angle_deg=surface_angle_deg, nu_binning=nu_binning,
-                      progress=progress, kernel=kernel, threads=threads)
+                      progress=progress, kernel=kernel, threads=threads, speeds=speeds)
     table = fields_table(sums, convention=strain_rate_convention, nu_min=nu_min,
                          min_samples=min_samples)
     return GrainScaleFields(table, sums, strain_rate_convention, nu_min, min_samples)

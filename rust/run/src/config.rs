@@ -166,6 +166,10 @@ impl Default for ProtocolSection {
     }
 }
 
+/// More disks than any workstation's memory holds for a run (and than its u32 indices suit):
+/// refused at validation instead of dying in the allocator.
+pub const MAX_GRAINS: u32 = 10_000_000;
+
 pub const PRESETS: &[(&str, &str)] = &[
     ("paper", include_str!("presets/paper.toml")),
     ("quick", include_str!("presets/quick.toml")),
@@ -370,6 +374,20 @@ impl DrumConfig {
                 &format!("a fill fraction < 0.8 of the drum area (this one: {fill:.3})"),
             ));
         }
+        if self.n_grains() > MAX_GRAINS {
+            let field = if g.n.is_some() {
+                "grains.n"
+            } else {
+                "grains.fill"
+            };
+            let value = format!(
+                "{} ({} disks)",
+                g.n.map_or(g.fill.unwrap_or(0.0), f64::from),
+                self.n_grains()
+            );
+            return Err(bad(field, value, &format!("at most {MAX_GRAINS} disks")));
+        }
+        crate::packing::check_fits(self)?;
         let c = &self.contact;
         unit("contact.e_n", c.e_n)?;
         unit("contact.e_n_wall", c.e_n_wall)?;

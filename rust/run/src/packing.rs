@@ -78,6 +78,38 @@ pub fn pack(config: &DrumConfig, rng: &mut Pcg64Mcg) -> Result<GrainSet, ConfigE
     Ok(grains)
 }
 
+/// `pack`'s error when the drum's lattice holds fewer than `config.n_grains()` sites, found by
+/// counting the sites the way `pack` deals them (no allocation, stops at n) so that validation
+/// refuses such a config before any run starts rather than in every run.
+pub fn check_fits(config: &DrumConfig) -> Result<(), ConfigError> {
+    let n = config.n_grains() as u64;
+    let big_r = config.drum.radius;
+    let d_max = config.grains.d_max;
+    let s = 1.05 * d_max;
+    let row_h = s * 3f64.sqrt() / 2.0;
+    let reach = big_r - 0.5 * s;
+    let mut total = 0u64;
+    let mut k = 0u64;
+    while total < n {
+        let y = -reach + k as f64 * row_h;
+        if y > reach {
+            return Err(ConfigError(format!(
+                "grains.n = {n}: only {total} disks of d_max = {d_max} fit in a drum of radius \
+                 {big_r} m; allowed: fewer disks or a larger drum"
+            )));
+        }
+        let half = (reach * reach - y * y).max(0.0).sqrt();
+        let offset = if k % 2 == 0 { 0.0 } else { 0.5 * s };
+        let mut m = ((-half - offset) / s).ceil() as i64;
+        while offset + m as f64 * s <= half && total < n {
+            total += 1;
+            m += 1;
+        }
+        k += 1;
+    }
+    Ok(())
+}
+
 /// The world of one run: packed from `seed`, drum at rest, ready to settle.
 pub fn build_world(config: &DrumConfig, seed: u64) -> Result<World, ConfigError> {
     config.validate()?;
@@ -176,6 +208,7 @@ pub fn settle(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::MAX_GRAINS;
 
     #[test]
     fn packing_has_no_overlap_and_depends_on_the_seed() {
@@ -208,5 +241,33 @@ mod tests {
         config.grains.n = Some(950);
         let err = build_world(&config, 1).err().expect("must fail");
         assert!(err.0.contains("grains.n = 950"), "{}", err.0);
+    }
+
+    #[test]
+    fn validation_refuses_exactly_the_configs_pack_cannot_place() {
+        let mut config = DrumConfig::preset("quick").unwrap();
+        config.drum.radius = 0.02;
+        let mut refused = 0;
+        for n in 60..100 {
+            config.grains.n = Some(n);
+            let mut rng = rng_from_seed(1);
+            assert_eq!(
+                check_fits(&config).is_ok(),
+                pack(&config, &mut rng).is_ok(),
+                "n = {n}"
+            );
+            refused += usize::from(check_fits(&config).is_err());
+        }
+        assert!(refused > 0 && refused < 40, "{refused}");
+        // A huge drum of few disks is counted in O(n), not O(lattice sites).
+        config.drum.radius = 1.0e300;
+        config.grains.n = Some(MAX_GRAINS);
+        assert!(check_fits(&config).is_ok());
+        config.grains.n = Some(MAX_GRAINS + 1);
+        let err = config.validate().unwrap_err().0;
+        assert!(
+            err.starts_with("grains.n = 10000001") && err.contains("at most"),
+            "{err}"
+        );
     }
 }
