@@ -306,3 +306,66 @@ def test_a_binary_config_file_is_one_line(tmp_path: Path) -> None:
     assert code == 2
     assert err.strip() == (f"drumrheo: error: config: {path} is not UTF-8 text (byte 1): "
                            "allowed a TOML file")
+
+
+# --- the analysis options: cell size, speeds, bootstrap count ------------------------------------
+
+
+@pytest.fixture(scope="module")
+def flowing(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from drumrheo.data.synthetic import write_flowing_drum
+
+    return write_flowing_drum(tmp_path_factory.mktemp("flowing") / "ds", speeds=(2.0, 6.0),
+                              runs=2, n_frames=2)
+
+
+# Valid bootstrap counts stay small (each resample refits every speed); the invalid ones span
+# every integer.
+option_value = st.one_of(
+    st.sampled_from(["nan", "inf", "-inf", "0", "-0", "-1", "1e-300", "1e308", "0.4", "0.6",
+                     "1", "2.5", "x", "", "1e400", "0x10", "100001", str(2**64)]),
+    st.floats(allow_nan=True).map(repr), st.integers(max_value=3).map(str),
+)
+speed_list = st.one_of(
+    st.lists(st.sampled_from(["2", "6", "6.0", "2.000001", "7", "-6", "nan", "inf", "1e400", "x",
+                              ""]), min_size=1, max_size=3).map(",".join),
+    st.just(","),
+)
+
+
+@settings(max_examples=10, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(cell=st.one_of(st.none(), option_value), n_boot=st.one_of(st.none(), option_value),
+       rpm=st.one_of(st.none(), speed_list))
+def test_generated_analysis_options_run_or_name_the_option(
+        flowing: Path, tmp_path_factory: pytest.TempPathFactory,
+        monkeypatch: pytest.MonkeyPatch, cell: str | None, n_boot: str | None,
+        rpm: str | None) -> None:
+    import drumrheo.report.render as render
+
+    # figures read only the results, which these options do not shape beyond the fields
+    monkeypatch.setattr(render, "render_figures", lambda *a, **k: None)
+    args = ["analyze", str(flowing), "--out", str(tmp_path_factory.mktemp("results"))]
+    for flag, value in (("--cell", cell), ("--n-boot", n_boot), ("--rpm", rpm)):
+        if value is not None:
+            args.append(f"{flag}={value}")
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        try:
+            code = main(args)
+        except SystemExit as exit_:  # argparse: a value that is not a number at all
+            code = exit_.code
+    text = err.getvalue().strip()
+    if code == 0:
+        event("analysed")
+        return
+    assert code == 2, text
+    assert "Traceback" not in text and "panicked" not in text, text
+    if text.startswith("usage:"):  # argparse's usage line, then its one-line error
+        last = text.splitlines()[-1]
+        assert re.search(r"argument --(cell|n-boot|rpm)", last), text
+        event("argparse refused")
+        return
+    assert "\n" not in text, text
+    assert re.match(r"drumrheo: error: (cell|n_boot|speeds)\b.*allowed", text), text
+    event("refused")

@@ -53,7 +53,8 @@ import drumrheo.report.render as render
 render.render_figures = lambda *a, **k: None
 from drumrheo.cli import main
 
-root, target, jobs = Path(sys.argv[1]), Path(sys.argv[2]), json.loads(sys.argv[3])
+root, target = Path(sys.argv[1]), Path(sys.argv[2])
+jobs = json.loads(Path(sys.argv[3]).read_text())
 keep = target.with_name("keep.bin")
 shutil.copyfile(target, keep)
 report = os.fdopen(os.dup(1), "w")
@@ -268,8 +269,9 @@ def run_children(root: Path, jobs: list[dict[str, str]], tmp: Path) -> list[dict
     results: list[dict[str, Any]] = []
     todo = list(jobs)
     while todo:
+        (tmp / "jobs.json").write_text(json.dumps(todo))
         proc = subprocess.run(
-            [sys.executable, "-c", CHILD, str(root), str(target_of(root)), json.dumps(todo),
+            [sys.executable, "-c", CHILD, str(root), str(target_of(root)), str(tmp / "jobs.json"),
              str(tmp / "log.txt")],
             capture_output=True, text=True, timeout=1800,
         )
