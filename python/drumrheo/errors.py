@@ -7,6 +7,9 @@ same classes (it imports them from here), so a caller catches one hierarchy what
 
 from __future__ import annotations
 
+import errno
+import re
+
 
 class DrumrheoError(Exception):
     """Base of every error drumrheo raises on purpose."""
@@ -36,3 +39,27 @@ class Interrupted(DrumrheoError):
     """The user pressed Ctrl-C; what was complete is kept."""
 
     exit_code = 130
+
+
+#: What a full disk asks of the user: the run keeps its last checkpoint and resumes from it.
+DISK_FULL_HINT = "the disk is full: free space and rerun to resume from the last checkpoint"
+
+
+def os_reason(err: OSError) -> str:
+    """An OSError in a few words with its errno's name ("No space left on device, ENOSPC"), so
+    that a message says what a script or a search engine can match."""
+    name = errno.errorcode.get(err.errno or 0)
+    text = err.strerror or type(err).__name__
+    return f"{text}, {name}" if name else text
+
+
+def name_os_errors(message: str) -> str:
+    """A native message's "(os error 28)" spelled "(os error 28, ENOSPC)", with the disk-full
+    hint when it is one."""
+    codes = [int(c) for c in re.findall(r"\(os error (\d+)\)", message)]
+    named = re.sub(
+        r"\(os error (\d+)\)",
+        lambda m: f"(os error {m.group(1)}, {errno.errorcode.get(int(m.group(1)), '?')})",
+        message,
+    )
+    return f"{named}; {DISK_FULL_HINT}" if errno.ENOSPC in codes else named

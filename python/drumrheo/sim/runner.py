@@ -16,6 +16,7 @@ under an exclusive ``flock`` of the directory's config lock and files are replac
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import time
@@ -35,7 +36,13 @@ from drumrheo.data.paths import (
     rpm_label,
     run_label,
 )
-from drumrheo.errors import ConfigError, DatasetError
+from drumrheo.errors import (
+    DISK_FULL_HINT,
+    ConfigError,
+    DatasetError,
+    name_os_errors,
+    os_reason,
+)
 from drumrheo.sim.identity import grow, identity_difference
 
 
@@ -74,8 +81,18 @@ def prepare_output(out: Path, config: Mapping[str, Any]) -> None:
         probe.write_text("")
         probe.unlink()
     except OSError as err:
-        reason = err.strerror or type(err).__name__
-        raise DatasetError(f"{out}: cannot write the dataset directory ({reason})") from None
+        raise DatasetError(
+            f"{out}: cannot write the dataset directory ({os_reason(err)})"
+        ) from None
+    try:
+        _prepare_locked(out, wanted)
+    except OSError as err:  # config.toml or its lock on a full or failing disk
+        raise DatasetError(
+            f"{err.filename or config_path(out)}: cannot write ({os_reason(err)})"
+        ) from None
+
+
+def _prepare_locked(out: Path, wanted: dict[str, Any]) -> None:
     cfg_path = config_path(out)
     with _locked(out / CONFIG_LOCK_NAME):
         if not cfg_path.exists():
@@ -164,12 +181,15 @@ def run_one(
                 )
             return existing
     t0 = time.time()
-    result = dict(
-        _core().run_protocol(
-            json.dumps(dict(config)), str(out), rpm, run, seed, int(threads), bool(contacts),
-            progress,
+    try:
+        result = dict(
+            _core().run_protocol(
+                json.dumps(dict(config)), str(out), rpm, run, seed, int(threads),
+                bool(contacts), progress,
+            )
         )
-    )
+    except DatasetError as err:  # a write failed: say which errno, and what to do if ENOSPC
+        raise DatasetError(name_os_errors(str(err))) from None
     if not result.get("complete"):
         return result
     from drumrheo import __version__
@@ -203,7 +223,10 @@ def run_one(
     try:
         write_atomic(mpath, json.dumps(manifest, indent=1) + "\n")
     except OSError as err:
-        raise DatasetError(f"{mpath}: cannot write the run manifest ({err.strerror})") from None
+        reason = os_reason(err)
+        if err.errno == errno.ENOSPC:
+            reason += f"; {DISK_FULL_HINT}"
+        raise DatasetError(f"{mpath}: cannot write the run manifest ({reason})") from None
     # The run is complete: its checkpoint (phase "done") has served its purpose.
     with contextlib.suppress(FileNotFoundError):
         ckpt.unlink()
