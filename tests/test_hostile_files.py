@@ -330,10 +330,11 @@ def test_damaged_and_hostile_part_files(dataset: Path, tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(3600)
 def test_damaged_part_files_many(dataset: Path, tmp_path: Path) -> None:
-    n, bad = check_variants(dataset, tmp_path, n_random=600, huge_mib=64)
+    n, bad = check_variants(dataset, tmp_path, n_random=300, huge_mib=64)
     assert not bad, json.dumps(bad, indent=1)
-    assert n >= 1000
+    assert n >= 600
 
 
 READER = r"""

@@ -12,11 +12,13 @@ cleanly instead (`drumrheo.sim.ensemble`).
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import logging
 import os
 import signal
 import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -126,6 +128,19 @@ def connect(
             f"scheduler {text}: cannot connect: {' '.join(str(err).split())}"
         ) from None
     return client, None, what
+
+
+@contextlib.contextmanager
+def quiet_reconnects() -> Iterator[None]:
+    """While a campaign waits on its runs: the Client's own log of a lost scheduler (a
+    traceback per reconnection attempt) is left out, since `simulate` says it in one line."""
+    log = logging.getLogger("distributed.client")
+    level = log.level
+    log.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        log.setLevel(level)
 
 
 def close(client: Any, cluster: Any) -> None:

@@ -41,7 +41,7 @@ from drumrheo.config import ConfigSource, load_config, run_seed, steps_per_frame
 from drumrheo.data.manifest import read_manifest
 from drumrheo.data.paths import manifest_path, rpm_label, run_label
 from drumrheo.errors import ConfigError, DrumrheoError
-from drumrheo.sim.cluster import close, connect, security_of
+from drumrheo.sim.cluster import close, connect, quiet_reconnects, security_of
 from drumrheo.sim.progress import ProgressBar, plain, publisher, stopped
 
 RunFn = Callable[..., Mapping[str, Any]]
@@ -299,15 +299,24 @@ def simulate(
                 priority=round(estimates[key]),
             )
         pending = dict(futures)
-        while pending:
-            for key, fut in list(pending.items()):
-                if fut.done():
-                    del pending[key]
-                    results[key] = _collect(fut, tasks[keys.index(key)])
-                    bar.finish(key, results[key].status)
-            bar.refresh()
-            if pending:
-                time.sleep(0.25)
+        with quiet_reconnects():
+            while pending:
+                for key, fut in list(pending.items()):
+                    if fut.done():
+                        del pending[key]
+                        results[key] = _collect(fut, tasks[keys.index(key)])
+                        bar.finish(key, results[key].status)
+                lost = [k for k, r in results.items() if r.status == "cancelled"]
+                if lost and client.status != "running":
+                    open_ = len(pending) + len(lost)
+                    raise DrumrheoError(
+                        f"scheduler {address}: lost during the campaign ({open_} of "
+                        f"{len(keys)} run(s) not reported complete; a run keeps its last "
+                        "checkpoint); rerun against a running scheduler to resume"
+                    )
+                bar.refresh()
+                if pending:
+                    time.sleep(0.25)
     except KeyboardInterrupt:
         _stop_runs(client, futures, stop_event, bar)
         raise
@@ -318,7 +327,8 @@ def simulate(
                 client.unsubscribe_topic(topic)
             except Exception:  # the client may already be gone
                 pass
-        close(client, cluster)
+        with quiet_reconnects():  # a lost scheduler's client retries until closed
+            close(client, cluster)
     ordered = [results[key] for key in keys]
     return SimulationSummary(root, ordered, time.perf_counter() - t0, where, address, config)
 
