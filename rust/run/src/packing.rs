@@ -99,7 +99,7 @@ pub fn check_fits(config: &DrumConfig) -> Result<(), ConfigError> {
             )));
         }
         let half = (reach * reach - y * y).max(0.0).sqrt();
-        let offset = if k % 2 == 0 { 0.0 } else { 0.5 * s };
+        let offset = if k.is_multiple_of(2) { 0.0 } else { 0.5 * s };
         let mut m = ((-half - offset) / s).ceil() as i64;
         while offset + m as f64 * s <= half && total < n {
             total += 1;
