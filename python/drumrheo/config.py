@@ -1,7 +1,9 @@
 """Configurations: the shipped presets, TOML files and dicts, validated by the engine.
 
-Validation lives in one place, the Rust `DrumConfig` (errors name the field, its value and the
-allowed range); this module only gets text in and a resolved dict out.
+Ranges are validated in one place, the Rust `DrumConfig` (errors name the field, its value and
+the allowed range); this module gets text in and a resolved dict out, and checks first that
+every section and field is known and of its type (`check_types`), which the engine's JSON
+decoder could only report by line and column.
 """
 
 from __future__ import annotations
