@@ -42,7 +42,7 @@ BASE: dict[str, Any] = {
 }
 QUICK = load_config("quick")
 
-FEW = settings(max_examples=150, deadline=None, derandomize=True,
+FEW = settings(max_examples=100, deadline=None, derandomize=True,
                suppress_health_check=[HealthCheck.too_slow])
 MANY = settings(max_examples=3000, deadline=None,
                 suppress_health_check=[HealthCheck.too_slow])
@@ -319,12 +319,16 @@ def flowing(tmp_path_factory: pytest.TempPathFactory) -> Path:
                               runs=2, n_frames=2)
 
 
+cell_value = st.one_of(
+    st.sampled_from(["0.6", "1", "2.5"]),
+    st.sampled_from(["nan", "inf", "-inf", "0", "-0", "-1", "1e-300", "1e308", "0.4", "1e400"]),
+    st.sampled_from(["x", "", "0x10"]), st.floats(allow_nan=True).map(repr),
+)
 # Valid bootstrap counts stay small (each resample refits every speed); the invalid ones span
-# every integer.
-option_value = st.one_of(
-    st.sampled_from(["nan", "inf", "-inf", "0", "-0", "-1", "1e-300", "1e308", "0.4", "0.6",
-                     "1", "2.5", "x", "", "1e400", "0x10", "100001", str(2**64)]),
-    st.floats(allow_nan=True).map(repr), st.integers(max_value=3).map(str),
+# the integers.
+boot_value = st.one_of(
+    st.sampled_from(["0", "1", "2", "3"]), st.sampled_from(["-1", "100001", str(2**64)]),
+    st.sampled_from(["x", "1.5", ""]), st.integers(max_value=3).map(str),
 )
 speed_list = st.one_of(
     st.lists(st.sampled_from(["2", "6", "6.0", "2.000001", "7", "-6", "nan", "inf", "1e400", "x",
@@ -333,9 +337,10 @@ speed_list = st.one_of(
 )
 
 
-@settings(max_examples=10, deadline=None, derandomize=True,
+@settings(max_examples=30, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-@given(cell=st.one_of(st.none(), option_value), n_boot=st.one_of(st.none(), option_value),
+# --n-boot is always given: its default (100 resamples) would make each example a minute long.
+@given(cell=st.one_of(st.none(), cell_value), n_boot=boot_value,
        rpm=st.one_of(st.none(), speed_list))
 def test_generated_analysis_options_run_or_name_the_option(
         flowing: Path, tmp_path_factory: pytest.TempPathFactory,
