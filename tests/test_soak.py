@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-# Meant for the default run (issue 13: at most 2 minutes), but it took 440 s on the shared
-# 2-core machine at load 20, dominated by worker restarts: slow until measured on an idle one.
-pytestmark = [pytest.mark.timeout(900), pytest.mark.slow]
+# In the default run (issue 13: at most 2 minutes): 25-55 s on the shared 2-core machine at load 8,
+# but 440 s at load 20, where each worker restart costs seconds.
+pytestmark = pytest.mark.timeout(900)
 
 
 def test_short_soak(tmp_path: Path) -> None:
