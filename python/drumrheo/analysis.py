@@ -25,6 +25,7 @@ from drumrheo.report.results import (
 )
 from drumrheo.rheology.fits import N_BOOT, rheology_fits
 from drumrheo.rheology.profiles import x0_slice
+from drumrheo.rheology.transient import transient_test
 
 #: Bootstrap resamples at most: each refits every speed, so a million is hours already.
 MAX_BOOT = 100_000
@@ -47,12 +48,14 @@ def analyze(
     progress: bool | Callable[[str], None] = False,
     n_boot: int = N_BOOT,
     figures: bool = True,
+    lagrangian: bool = True,
     speeds: Sequence[float] | None = None,
 ) -> Path:
     """Run the whole analysis; return the results directory (default DATASET/results).
 
     ``n_boot`` bootstrap resamples of the runs give the fits' confidence intervals; ``speeds``
-    restricts the analysis to these speeds of the dataset (default: all).
+    restricts the analysis to these speeds of the dataset (default: all);
+    ``lagrangian=False`` skips the Lagrangian pass (its columns are then NaN).
     """
     if isinstance(n_boot, bool) or not isinstance(n_boot, int) or not 0 <= n_boot <= MAX_BOOT:
         raise ConfigError(f"n_boot = {n_boot!r}: allowed an integer from 0 to {MAX_BOOT}")
@@ -62,13 +65,15 @@ def analyze(
     results.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     gsf = grain_scale_fields(ds, cell, strain_rate_convention=strain_rate_convention,
-                             progress=say, speeds=speeds)
+                             progress=say, lagrangian=lagrangian, speeds=speeds)
     t_fields = time.perf_counter() - t0
     gsf.write(results / FIELDS_FILE)
     x0_slice(gsf.fields).write_parquet(results / PROFILES_FILE)
     if say:
         say("fits")
     fits = rheology_fits(gsf, n_boot=n_boot)
+    for key, entry in transient_test(gsf.fields, fits).items():
+        fits.setdefault(key, {})["transient"] = entry
     write_json(results / FITS_FILE, fits)
     config = config_path(ds.root)
     summary = {
@@ -76,6 +81,7 @@ def analyze(
         "config_toml": config.read_text() if config.exists() else "",
         "fields": gsf.metadata(),
         "timing_s": {"fields": t_fields, "total": time.perf_counter() - t0},
+        "lagrangian": gsf.lagrangian,
     }
     write_json(results / SUMMARY_FILE, summary)
     if figures:

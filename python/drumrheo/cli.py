@@ -72,8 +72,10 @@ def _build_parser() -> argparse.ArgumentParser:
                      "(default: every speed of the dataset)")
     ana.add_argument("--n-boot", type=int,
                      help="bootstrap resamples of the runs for the fits' intervals (default 100)")
+    ana.add_argument("--no-lagrangian", action="store_true",
+                     help="skip the Lagrangian pass (deformation_lagrangian, d2min are NaN)")
 
-    fig = sub.add_parser("figures", help="figures 1-6 and report.html from analysis results")
+    fig = sub.add_parser("figures", help="figures 1-7 and report.html from analysis results")
     fig.add_argument("results", type=Path)
     fig.add_argument("--dataset", type=Path, help="dataset of the run-health figure (default: "
                      "the one the results were computed from)")
@@ -162,6 +164,7 @@ def _run(args: argparse.Namespace) -> int:
         results = analyze(
             args.dataset, args.out, cell=args.cell, strain_rate_convention=args.convention,
             n_boot=N_BOOT if args.n_boot is None else args.n_boot, speeds=args.rpm,
+            lagrangian=not args.no_lagrangian,
         )
         print(f"results written to {results}")
         return 0
