@@ -116,14 +116,15 @@ def chaos(c: Cluster, stop: threading.Event, mean_s: float, rng: random.Random,
     from distributed import Client
 
     with Client(c.address, timeout=60) as client:
-        # the first fault soon, so that even a short soak on a fast machine has one
-        wait = min(0.5, mean_s)
+        # the first fault as soon as a worker is busy, so that even a short soak on a fast
+        # machine has one
+        wait = min(0.2, mean_s)
         while not stop.wait(wait):
-            wait = rng.expovariate(1.0 / mean_s)
             try:
                 busy = [w for w, tasks in client.processing().items() if tasks]
                 if not busy:
                     continue
+                wait = rng.expovariate(1.0 / mean_s)
                 pids = client.run(os.getpid, workers=[rng.choice(busy)], nanny=False)
                 worker = psutil.Process(next(iter(pids.values())))
                 if rng.random() < 0.7:

@@ -304,7 +304,9 @@ def problems_of(result: dict[str, Any], path: Path) -> list[str]:
                 found.append(f"{command}: {bad} in {text[-500:]}")
         if "\n" in text:
             found.append(f"{command}: {len(text.splitlines())} lines: {text[-500:]}")
-        elif str(path) not in text:
+        elif str(path) not in text and f"{path.parent}:" not in text:
+            # the file, or its run's directory for what spans the run's files (the Lagrangian
+            # pass follows grains across parts)
             found.append(f"{command}: does not name the file: {text}")
     return found
 
