@@ -123,6 +123,18 @@ def _build_parser() -> argparse.ArgumentParser:
     mov.add_argument("--results", type=Path, help="analysis results for --color mu "
                      "(default DATASET/results)")
 
+    val = sub.add_parser("validate", help="drumrheo at a reference dataset's settings, both "
+                         "analysed alike, side by side with the run-to-run spread")
+    val.add_argument("reference", type=Path, nargs="?",
+                     help="reference dataset (default $DRUMRHEO_REFERENCE or "
+                     "/work/shared/reference/lmgc90-n1000-4rpm)")
+    val.add_argument("--runs", type=int, default=4, help="drumrheo runs per speed (default 4)")
+    val.add_argument("--seed", type=int, help="base seed (default: the reference's config or 1)")
+    val.add_argument("--out", type=Path, default=Path("drumrheo-validate"),
+                     help="output directory (default drumrheo-validate)")
+    val.add_argument("--workers", type=int, help="local Dask workers (default: one per core)")
+    val.add_argument("--no-progress", action="store_true", help="no progress messages")
+
     info = sub.add_parser("info", help="a dataset's runs (complete, in flight, missing), sizes")
     info.add_argument("dataset", type=Path)
     info.add_argument("--json", action="store_true", help="print the info as JSON")
@@ -221,6 +233,14 @@ def _run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--frames {args.frames}: allowed ≥ 1")
         print(make_movie(args.dataset, args.rpm, args.run, color=args.color, out=args.out,
                          fps=args.fps, results=args.results, frames=args.frames))
+        return 0
+    if args.command == "validate":
+        from drumrheo.validation import validate
+
+        report = validate(args.reference, args.out, runs=args.runs, seed=args.seed,
+                          workers=args.workers, progress=not args.no_progress)
+        print(report.read_text())
+        print(f"report: {report}")
         return 0
     if args.command == "info":
         from drumrheo.data.info import dataset_info, format_info

@@ -238,6 +238,15 @@ class Dataset:
                 f"{self.root}: no complete run {run_label(float(rpm), int(run))}"
             ) from None
 
+    def subset(self, keys: Sequence[RunKey]) -> Dataset:
+        """The same dataset restricted to the complete runs ``keys`` ((rpm, run) pairs), e.g. to
+        analyse one realisation alone."""
+        for rpm, run in keys:
+            self.metadata(rpm, run)  # DatasetError naming a run that is not there
+        wanted = {(float(r), int(k)) for r, k in keys}
+        return Dataset(self.root, {k: v for k, v in self._runs.items() if k in wanted},
+                       {k: v for k, v in self._meta.items() if k in wanted}, self._columns)
+
     def files(self, table: str, rpm: float | None = None) -> list[Path]:
         """The Parquet files of ``table`` over the complete runs (of one speed if given)."""
         out: list[Path] = []
