@@ -33,7 +33,7 @@ def scalars_table(cmp: dict[str, Any], ref_name: str, other_name: str) -> str:
     n_ref, n_oth = len(cmp["runs"]["reference"]), len(cmp["runs"]["drumrheo"])
     lines = [
         f"| quantity | unit | {ref_name} ({n_ref} run{'s' * (n_ref != 1)}) | "
-        f"{other_name} mean ± sd ({n_oth} runs) | {other_name} min – max | "
+        f"{other_name} mean ± sd ({n_oth} run{'s' * (n_oth != 1)}) | {other_name} min – max | "
         "difference | difference / sd |",
         "|---|---|---|---|---|---|---|",
     ]
