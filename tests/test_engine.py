@@ -13,7 +13,9 @@ from drumrheo import ConfigError, SimulationError
 from drumrheo.config import load_config, preset_names, run_seed, steps_per_frame
 from drumrheo.sim.engine import Simulation
 
-SMALL = {"grains": {"n": 80}, "drum": {"radius": 0.025, "rpm": [24.0]}}
+# An 80-disk drum at the former quick preset's 1 ms step: these tests count steps and time
+# windows (0.2 s of rolling) in steps of 1 ms.
+SMALL = {"grains": {"n": 80}, "drum": {"radius": 0.025, "rpm": [24.0]}, "solver": {"dt": 1.0e-3}}
 
 
 def test_presets_resolve_to_the_reference_setup() -> None:
@@ -110,7 +112,7 @@ def test_different_seeds_give_different_packings() -> None:
 
 
 def test_velocity_bound_stops_the_run_naming_step_and_grain() -> None:
-    sim = Simulation("quick", seed=1, solver={"max_speed": 0.05}, **SMALL)
+    sim = Simulation("quick", seed=1, **{**SMALL, "solver": {"dt": 1.0e-3, "max_speed": 0.05}})
     with pytest.raises(SimulationError, match=r"step \d+: grain \d+ moves at .* solver\.max_speed"):
         sim.advance(2000)
 

@@ -37,7 +37,7 @@ def small_config(**protocol: Any) -> dict[str, Any]:
         "quick",
         grains={"n": 60},
         drum={"radius": 0.025, "rpm": [RPM]},
-        solver={"max_checks": 40},
+        solver={"max_checks": 40, "dt": 1.0e-3},
         protocol={
             "n_frames": N_FRAMES,
             "frames_per_part": 8,

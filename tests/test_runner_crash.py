@@ -56,7 +56,7 @@ def crash_config() -> dict[str, Any]:
         "quick",
         grains={"n": 60},
         drum={"radius": 0.025, "rpm": [RPM]},
-        solver={"max_checks": 40},
+        solver={"max_checks": 40, "dt": 1.0e-3},
         protocol={"n_frames": 100, "frames_per_part": 20, "frames_per_row_group": 5,
                   "transient_turns": 1.0, "settle_min_s": 0.05, "settle_max_s": 0.3,
                   "checkpoint_s": 1e-3},

@@ -205,8 +205,10 @@ mod tests {
     #[test]
     fn too_many_disks_is_a_config_error() {
         let mut config = DrumConfig::preset("quick").unwrap();
-        config.grains.n = Some(950);
+        // More disks than the whole drum holds at the lattice's spacing (≈ 950 for the quick
+        // drum of radius 0.063 m).
+        config.grains.n = Some(2000);
         let err = build_world(&config, 1).err().expect("must fail");
-        assert!(err.0.contains("grains.n = 950"), "{}", err.0);
+        assert!(err.0.contains("grains.n = 2000"), "{}", err.0);
     }
 }

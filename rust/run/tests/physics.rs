@@ -198,15 +198,16 @@ fn single_disk_in_rotating_drum_rolls_without_slip() {
 
 #[test]
 fn small_drum_rolls_continuously_with_a_steady_surface() {
-    // The quick preset: a 390-disk drum of ~32 d at the paper's solver tolerance.
+    // The quick preset at its faster speed: a 600-disk drum of ~38 d at 20 rpm (tol 1e-3).
     let mut config = DrumConfig::preset("quick").unwrap();
-    config.drum.rpm = vec![24.0];
+    let rpm = 20.0;
+    config.drum.rpm = vec![rpm];
     let mut w = build_world(&config, 7).unwrap();
     let settled = settle(&mut w, &config, |_| true).unwrap();
     assert!(settled.settled, "{settled:?}");
-    let omega = DrumConfig::omega(24.0);
+    let omega = DrumConfig::omega(rpm);
     w.set_drum_omega(omega);
-    let turn = (60.0 / 24.0 / config.solver.dt).round() as u64;
+    let turn = (60.0 / rpm / config.solver.dt).round() as u64;
     w.advance(turn).unwrap();
     let wall_speed = omega.abs() * config.drum.radius;
     let (mut angles, mut fastest_in_drum_frame, mut unconverged) = (Vec::new(), Vec::new(), 0);
@@ -235,13 +236,14 @@ fn small_drum_rolls_continuously_with_a_steady_surface() {
         "surface angle: mean {mean:.2}°, rms {rms:.2}°, turn-to-turn drift {drift:.2}°; \
          fastest grain in the drum frame never below {slowest_flow:.2} ΩR"
     );
-    // This bed (D ≈ 32 d at the Froude number of the paper's 12 rpm) flows without pause but
-    // pulses: the centroid angle swings between ~15° and ~39° with a period of ~0.16 turn.
-    // Over seeds 7–14 the two-turn mean was 26.9–28.4°, the rms 2.8–5.1°, the difference of
-    // consecutive turn means at most 2.2° (σ ≈ 1.1°), and the fastest grain relative to the
-    // drum never slower than 0.75 ΩR. The bounds below leave room for other realisations
-    // and still fail a bed that slips (angle near 0), slumps (the whole bed co-rotating at
-    // rest between avalanches) or has not reached a steady state.
+    // The former quick drum (390 disks, D ≈ 32 d, 24 rpm, tol 1.666e-4, 1 ms) flowed without
+    // pause but pulsed: over seeds 7–14 the two-turn mean was 26.9–28.4°, the rms 2.8–5.1°,
+    // the difference of consecutive turn means at most 2.2°, the fastest grain relative to
+    // the drum never slower than 0.75 ΩR. The present drum rolls more steadily (issue 10:
+    // docs/validation.md); these bounds were set for the former one and are kept as they
+    // are: they leave room for other realisations and still fail a bed that slips (angle
+    // near 0), slumps (the whole bed co-rotating at rest between avalanches) or has not
+    // reached a steady state.
     assert!(mean > 15.0 && mean < 35.0, "mean surface angle {mean}");
     assert!(
         drift.abs() < 4.0,
