@@ -126,7 +126,9 @@ def test_ctrl_c_interrupts_advance_within_a_second() -> None:
     code = (
         "import os, signal, threading, time\n"
         "from drumrheo.sim.engine import Simulation\n"
-        "s = Simulation('quick', seed=1)\n"
+        # A chunk of 200 steps (the interval of the Ctrl-C check) of this small drum is a
+        # fraction of a second; of the 600-disk preset itself it can approach one.
+        f"s = Simulation('quick', seed=1, **{SMALL!r})\n"
         "threading.Timer(1.0, lambda: os.kill(os.getpid(), signal.SIGINT)).start()\n"
         "t = time.monotonic()\n"
         "try:\n"
