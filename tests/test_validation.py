@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from drumrheo.cli import main
-from drumrheo.config import load_config
+from drumrheo.config import load_config, run_seed
 from drumrheo.errors import ConfigError
 from drumrheo.report.comparison import centroid_angle_deg, pair_overlaps
-from drumrheo.sim.ensemble import simulate
+from drumrheo.sim.runner import prepare_output, run_one
 from drumrheo.validation import config_from_metadata
 
 # The `drumrheo` metadata of the LMGC90 reference (/work/shared/reference), the keys it reads.
@@ -103,7 +103,10 @@ def compared(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, str]
     it (the command's printed output is returned too)."""
     root = tmp_path_factory.mktemp("validate")
     ref = root / "reference"
-    assert simulate(tiny_reference_config(), ref, workers=1, progress=False).ok
+    config = tiny_reference_config()
+    # The reference's one run, written as `simulate` would but without starting a cluster.
+    prepare_output(ref, config)
+    run_one(config, ref, 60.0, 0, seed=run_seed(config["protocol"]["seed"], 60.0, 0))
     printed = io.StringIO()
     with contextlib.redirect_stdout(printed):
         code = main(["validate", str(ref), "--runs", "2", "--out", str(root / "out"),
