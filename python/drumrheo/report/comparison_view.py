@@ -115,6 +115,13 @@ def comparison_figure(cmp: dict[str, Any], path: Path, ref_name: str, other_name
     fig, axes = plt.subplots(2, 3, figsize=(13, 8), layout="constrained")
     p, b = cmp["profiles"], cmp["binned"]
     z = np.asarray(p["z_d"])
+    # Above the bed (ν ≈ 0 on both sides, as in the table) a cell holds a stray grain or two.
+    in_bed = np.zeros(len(z), dtype=bool)
+    for side in ("reference", "drumrheo"):
+        if p[f"{side}_nu_runs"]:
+            nu_mean = _mean_sd(p[f"{side}_nu_runs"])[0]
+            in_bed |= np.nan_to_num(nu_mean) > 0.05
+    z = np.where(in_bed, z, np.nan)
     colour = "tab:orange"
 
     def draw(ax: Any, x_of: Any, runs_ref: list, runs_oth: list) -> None:
