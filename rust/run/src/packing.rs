@@ -85,7 +85,7 @@ pub fn pack(config: &DrumConfig, rng: &mut Pcg64Mcg) -> Result<GrainSet> {
 /// `pack`'s error when the drum's lattice holds fewer than `config.n_grains()` sites, found by
 /// counting the sites the way `pack` deals them (no allocation, stops at n) so that validation
 /// refuses such a config before any run starts rather than in every run.
-pub fn check_fits(config: &DrumConfig) -> Result<(), ConfigError> {
+pub fn check_fits(config: &DrumConfig) -> Result<()> {
     let n = config.n_grains() as u64;
     let big_r = config.drum.radius;
     let d_max = config.grains.d_max;
@@ -97,10 +97,13 @@ pub fn check_fits(config: &DrumConfig) -> Result<(), ConfigError> {
     while total < n {
         let y = -reach + k as f64 * row_h;
         if y > reach {
-            return Err(ConfigError(format!(
-                "grains.n = {n}: only {total} disks of d_max = {d_max} fit in a drum of radius \
-                 {big_r} m; allowed: fewer disks or a larger drum"
-            )));
+            return Err(Error::config(
+                "grains.n",
+                format!(
+                    "grains.n = {n}: only {total} disks of d_max = {d_max} fit in a drum of \
+                     radius {big_r} m; allowed: fewer disks or a larger drum"
+                ),
+            ));
         }
         let half = (reach * reach - y * y).max(0.0).sqrt();
         let offset = if k.is_multiple_of(2) { 0.0 } else { 0.5 * s };
@@ -242,9 +245,11 @@ mod tests {
     #[test]
     fn too_many_disks_is_a_config_error() {
         let mut config = DrumConfig::preset("quick").unwrap();
-        config.grains.n = Some(950);
+        // More disks than the whole drum holds at the lattice's spacing (≈ 950 for the quick
+        // drum of radius 0.063 m).
+        config.grains.n = Some(2000);
         let err = build_world(&config, 1).err().expect("must fail");
-        assert!(err.to_string().contains("grains.n = 950"), "{err}");
+        assert!(err.to_string().contains("grains.n = 2000"), "{err}");
     }
 
     #[test]
@@ -268,7 +273,7 @@ mod tests {
         config.grains.n = Some(MAX_GRAINS);
         assert!(check_fits(&config).is_ok());
         config.grains.n = Some(MAX_GRAINS + 1);
-        let err = config.validate().unwrap_err().0;
+        let err = config.validate().unwrap_err().to_string();
         assert!(
             err.starts_with("grains.n = 10000001") && err.contains("at most"),
             "{err}"

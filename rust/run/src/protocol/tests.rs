@@ -21,6 +21,7 @@ fn small_spec(name: &str) -> RunSpec {
     c.drum.rpm = vec![24.0];
     c.solver.max_checks = 40;
     // One turn at 24 rpm is 2500 steps of 1 ms; 20 frames → 125 steps per frame.
+    c.solver.dt = 1e-3;
     c.protocol.n_frames = 20;
     c.protocol.frames_per_part = 8;
     c.protocol.frames_per_row_group = 4;
