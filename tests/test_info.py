@@ -26,7 +26,7 @@ def stopped(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, A
     the engine reported before it stopped (its plan: ``total_steps``)."""
     root = tmp_path_factory.mktemp("stopped")
     config = load_config("quick", grains={"n": 60}, drum={"radius": 0.025, "rpm": [24.0]},
-                         solver={"max_checks": 40},
+                         solver={"max_checks": 40, "dt": 1e-3},
                          protocol={"n_frames": 20, "transient_turns": 0.1,
                                    "settle_min_s": 0.05, "settle_max_s": 0.3})
     seen: list[dict[str, Any]] = []
