@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -389,3 +390,27 @@ def test_progress_sums_the_runs_steps() -> None:
     bar.finish("60/0", "done")
     bar.finish("60/1", "failed")
     assert (bar.step, bar.total) == ({"60/0": 1200, "60/1": 50}, {"60/0": 1200, "60/1": 50})
+
+
+def test_the_speed_guard_stops_one_run_and_the_campaign_goes_on(
+        tmp_path: Path, dask_cluster: dict[str, Any]) -> None:
+    """Issue 13.6: the engine's guard (solver.max_speed) tripped in one run, through the real
+    engine: that run fails with the step, the grain and the speed in one line and leaves no
+    manifest; the other runs of the campaign complete."""
+    from drumrheo.sim.runner import run_one
+
+    def guarded(config: dict[str, Any], out: Path, rpm: float, run: int, **kw: Any) -> Any:
+        if (rpm, run) == (120.0, 0):  # a limit any falling grain passes within a few steps
+            config = {**config, "solver": {**config["solver"], "max_speed": 1e-3}}
+        return run_one(config, out, rpm, run, **kw)
+
+    out = tmp_path / "ds"
+    summary = simulate(tiny_config(), out, scheduler=dask_cluster["address"], progress=False,
+                       run_fn=guarded)
+    (bad,) = summary.failed
+    assert (bad.rpm, bad.run, bad.status) == (120.0, 0, "failed")
+    assert "\n" not in bad.error
+    assert re.search(r"step \d+: grain \d+ moves at [0-9.]+ m/s, beyond solver\.max_speed = "
+                     r"0\.001 m/s", bad.error), bad.error
+    assert not manifest_path(out, 120.0, 0).exists()
+    assert sorted(open_dataset(out).complete_runs) == [(60.0, 0), (60.0, 1), (120.0, 1)]
