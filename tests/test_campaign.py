@@ -323,10 +323,9 @@ def test_reproduce_stops_before_the_analysis_when_a_run_failed(
     assert not (tmp_path / "ds" / "results").exists()
 
 
-def test_ctrl_c_stops_the_runs_cleanly_and_a_rerun_resumes(tmp_path: Path) -> None:
-    """SIGINT to the whole process group, as a terminal's Ctrl-C, while a run is stepping: exit
-    130, the local worker survives it and stops its run cleanly (checkpoint kept, nothing
-    half-written), and the rerun completes that run from its checkpoint."""
+def _stop_a_stepping_simulate(tmp_path: Path, sig: int) -> tuple[int, str, dict[str, Any], Path]:
+    """`drumrheo simulate` of one slow run, sent `sig` to its whole process group once the run
+    is stepping: (exit code, stderr, config, dataset)."""
     import re
     import threading
 
@@ -356,7 +355,7 @@ def test_ctrl_c_stops_the_runs_cleanly_and_a_rerun_resumes(tmp_path: Path) -> No
     reader.start()
     try:
         assert stepping.wait(timeout=90), bytes(err).decode(errors="replace")[-500:]
-        os.killpg(proc.pid, signal.SIGINT)
+        os.killpg(proc.pid, sig)
         proc.wait(timeout=60)
     finally:
         if proc.poll() is None:
@@ -365,8 +364,33 @@ def test_ctrl_c_stops_the_runs_cleanly_and_a_rerun_resumes(tmp_path: Path) -> No
         reader.join(timeout=10)
         proc.stdout.close()
         proc.stderr.close()
-    assert proc.returncode == 130, bytes(err).decode(errors="replace")[-500:]
-    assert b"interrupted; completed runs are kept" in err
+    return proc.returncode, bytes(err).decode(errors="replace"), config, out
+
+
+def test_ctrl_c_stops_the_runs_cleanly_and_a_rerun_resumes(tmp_path: Path) -> None:
+    """SIGINT to the whole process group, as a terminal's Ctrl-C, while a run is stepping: exit
+    130, the local worker survives it and stops its run cleanly (checkpoint kept, nothing
+    half-written), and the rerun completes that run from its checkpoint."""
+    code, err, config, out = _stop_a_stepping_simulate(tmp_path, signal.SIGINT)
+    assert code == 130, err[-500:]
+    assert "interrupted; completed runs are kept" in err
+    _assert_stopped_cleanly_and_resumes(config, out)
+
+
+def test_sigterm_stops_like_ctrl_c(tmp_path: Path) -> None:
+    """Issue 13.7: SIGTERM to the process group, as SLURM or PBS send at wall time: the same clean
+    stop as Ctrl-C, one line of ours saying how to resume, exit 143, no warning of
+    multiprocessing's about leaked semaphores."""
+    code, err, config, out = _stop_a_stepping_simulate(tmp_path, signal.SIGTERM)
+    assert code == 143, err[-500:]
+    ours = [line for line in err.splitlines() if line.startswith("drumrheo:")]
+    assert ours == ["drumrheo: terminated (SIGTERM): running runs stopped at their checkpoints "
+                    "and completed runs are kept; rerun the same command to resume"], err[-500:]
+    assert "leaked semaphore" not in err and "Traceback" not in err, err[-1000:]
+    _assert_stopped_cleanly_and_resumes(config, out)
+
+
+def _assert_stopped_cleanly_and_resumes(config: dict[str, Any], out: Path) -> None:
     assert not list(out.rglob("*.tmp"))
     assert not manifest_path(out, 1, 0).exists()
     assert checkpoint_path(out, 1, 0).exists()

@@ -6,11 +6,14 @@ Exit codes: 0 ok, 2 bad input (one line on stderr), 1 failure, 130 interrupted.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
-from drumrheo.errors import ConfigError, DrumrheoError
+from drumrheo.errors import ConfigError, DrumrheoError, Terminated
 
 
 def _rpm_list(text: str) -> list[float]:
@@ -265,16 +268,30 @@ def _run(args: argparse.Namespace) -> int:
     raise AssertionError(args.command)
 
 
+def _raise_terminated(signum: int, frame: Any) -> None:
+    raise Terminated
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _build_parser().parse_args(argv)
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _raise_terminated)
     try:
         return _run(args)
+    except Terminated:
+        print("drumrheo: terminated (SIGTERM): running runs stopped at their checkpoints and "
+              "completed runs are kept; rerun the same command to resume", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print("drumrheo: interrupted; completed runs are kept", file=sys.stderr)
         return 130
     except DrumrheoError as err:
         print(f"drumrheo: error: {err}", file=sys.stderr)
         return err.exit_code
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

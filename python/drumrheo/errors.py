@@ -63,3 +63,8 @@ def name_os_errors(message: str) -> str:
         message,
     )
     return f"{named}; {DISK_FULL_HINT}" if errno.ENOSPC in codes else named
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (a batch scheduler's wall time), raised by the CLI where Ctrl-C would be, so that
+    it takes Ctrl-C's clean stop: runs stop at their checkpoints, nothing half-written is left."""

@@ -7,7 +7,10 @@ with TLS certificates.
 
 Ctrl-C: a worker killed mid-run loses everything since its last checkpoint, so the local workers
 ignore the terminal's SIGINT (`dask_setup`, a Dask preload); the client asks the runs to stop
-cleanly instead (`drumrheo.sim.ensemble`).
+cleanly instead (`drumrheo.sim.ensemble`). SIGTERM, which a batch scheduler sends to the whole
+process group at wall time, reaches the workers too: the first one makes the worker's runs stop
+cleanly at their next look (`worker_terminated`), a second one (the nanny's, if the worker does
+not close in time) kills it as usual.
 """
 
 from __future__ import annotations
@@ -54,15 +57,31 @@ def security_of(
     return None
 
 
+#: Set in a local worker process by the first SIGTERM it gets (see `dask_setup`).
+_TERMINATED = threading.Event()
+
+
+def worker_terminated() -> bool:
+    """Whether this (local worker) process was sent SIGTERM: its runs stop at their next look."""
+    return _TERMINATED.is_set()
+
+
+def _on_sigterm(signum: int, frame: Any) -> None:
+    _TERMINATED.set()
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # a second SIGTERM kills, as it would have
+
+
 def dask_setup(worker: Any) -> None:
     """Dask preload of the local cluster's workers (``preload=["drumrheo.sim.cluster"]``).
 
     The worker processes share the terminal's process group, so a Ctrl-C would kill them
     mid-step with nothing checkpointed. They ignore SIGINT instead; the client, which gets it,
-    asks the runs to stop cleanly (`drumrheo.sim.ensemble`) and then closes the cluster.
+    asks the runs to stop cleanly (`drumrheo.sim.ensemble`) and then closes the cluster. The
+    first SIGTERM stops this worker's runs cleanly (`worker_terminated`).
     """
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, _on_sigterm)
 
 
 def connect(

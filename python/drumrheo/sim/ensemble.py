@@ -40,7 +40,7 @@ from typing import Any
 from drumrheo.config import ConfigSource, load_config, run_seed, steps_per_frame
 from drumrheo.data.manifest import read_manifest
 from drumrheo.data.paths import manifest_path, rpm_label, run_label
-from drumrheo.errors import ConfigError, DrumrheoError
+from drumrheo.errors import ConfigError, DrumrheoError, Terminated
 from drumrheo.sim.cluster import close, connect, quiet_reconnects, security_of
 from drumrheo.sim.progress import ProgressBar, plain, publisher, stopped
 
@@ -317,8 +317,9 @@ def simulate(
                 bar.refresh()
                 if pending:
                     time.sleep(0.25)
-    except KeyboardInterrupt:
-        _stop_runs(client, futures, stop_event, bar)
+    except KeyboardInterrupt as err:
+        # After SIGTERM nobody is at a terminal to press Ctrl-C again: say nothing until the end.
+        _stop_runs(client, futures, stop_event, bar, announce=not isinstance(err, Terminated))
         raise
     finally:
         bar.close()
@@ -333,7 +334,8 @@ def simulate(
     return SimulationSummary(root, ordered, time.perf_counter() - t0, where, address, config)
 
 
-def _stop_runs(client: Any, futures: dict[str, Any], stop_event: str, bar: ProgressBar) -> None:
+def _stop_runs(client: Any, futures: dict[str, Any], stop_event: str, bar: ProgressBar,
+               announce: bool = True) -> None:
     """After Ctrl-C: raise the campaign's stop flag, so that running runs stop cleanly at their
     next look (keeping a checkpoint) and queued ones return as soon as they start; wait a little
     for that, then cancel whatever is left. A second Ctrl-C skips the wait."""
@@ -341,7 +343,7 @@ def _stop_runs(client: Any, futures: dict[str, Any], stop_event: str, bar: Progr
 
     try:
         Event(stop_event, client=client).set()
-        if bar.bar is not None:
+        if announce and bar.bar is not None:
             bar.bar.write("drumrheo: stopping the runs (Ctrl-C again to abandon them)",
                           file=sys.stderr)
         deadline = time.monotonic() + STOP_GRACE_S

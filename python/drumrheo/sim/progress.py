@@ -58,7 +58,11 @@ def publisher(
     last = [0.0, time.monotonic()]
     stop: list[Any] = []
 
+    from drumrheo.sim.cluster import worker_terminated
+
     def publish(info: dict[str, Any], force: bool = False) -> str | None:
+        if worker_terminated():
+            return "stop"
         now = time.monotonic()
         if topic is not None and (force or now - last[0] >= PROGRESS_INTERVAL_S):
             last[0] = now
