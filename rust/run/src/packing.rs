@@ -21,35 +21,22 @@ fn uniform(rng: &mut Pcg64Mcg) -> f64 {
 /// Places `config.n_grains()` disks without overlap in the lower part of the drum.
 pub fn pack(config: &DrumConfig, rng: &mut Pcg64Mcg) -> Result<GrainSet> {
     let n = config.n_grains() as usize;
-    let big_r = config.drum.radius;
     let (d_min, d_max) = (config.grains.d_min, config.grains.d_max);
-    let s = 1.05 * d_max;
-    let row_h = s * 3f64.sqrt() / 2.0;
-    let reach = big_r - 0.5 * s;
+    let lattice = Lattice::new(config);
+    let s = lattice.spacing;
     let mut rows: Vec<Vec<[f64; 2]>> = Vec::new();
     let mut total = 0;
     let mut k = 0;
     while total < n {
-        let y = -reach + k as f64 * row_h;
-        if y > reach {
-            return Err(Error::config(
-                "grains.n",
-                format!(
-                "grains.n = {n}: only {total} disks of d_max = {d_max} fit in a drum of radius \
-                 {big_r} m; allowed: fewer disks or a larger drum"
-            ),
-            ));
-        }
-        let half = (reach * reach - y * y).max(0.0).sqrt();
-        let offset = if k % 2 == 0 { 0.0 } else { 0.5 * s };
-        let mut row = Vec::new();
-        let mut m = ((-half - offset) / s).ceil() as i64;
-        while offset + m as f64 * s <= half {
-            row.push([offset + m as f64 * s, y]);
+        let row = lattice.row(k).ok_or_else(|| too_few(config, total))?;
+        let mut sites = Vec::new();
+        let mut m = row.first;
+        while row.x(m) <= row.half {
+            sites.push([row.x(m), row.y]);
             m += 1;
         }
-        total += row.len();
-        rows.push(row);
+        total += sites.len();
+        rows.push(sites);
         k += 1;
     }
     // The top row is partly used: take a random subset of its sites (Fisher–Yates).
@@ -82,33 +69,84 @@ pub fn pack(config: &DrumConfig, rng: &mut Pcg64Mcg) -> Result<GrainSet> {
     Ok(grains)
 }
 
+/// The triangular lattice `pack` deals its sites from: rows bottom-up, 1.05 d_max apart, inside
+/// the drum less half a spacing.
+struct Lattice {
+    spacing: f64,
+    row_height: f64,
+    reach: f64,
+}
+
+/// One row of the lattice: sites at `x(m)` for `m` from `first` while `x(m) <= half`.
+struct LatticeRow {
+    y: f64,
+    offset: f64,
+    spacing: f64,
+    half: f64,
+    first: i64,
+}
+
+impl Lattice {
+    fn new(config: &DrumConfig) -> Self {
+        let spacing = 1.05 * config.grains.d_max;
+        Lattice {
+            spacing,
+            row_height: spacing * 3f64.sqrt() / 2.0,
+            reach: config.drum.radius - 0.5 * spacing,
+        }
+    }
+
+    /// Row `k` from the bottom; `None` above the drum.
+    fn row(&self, k: u64) -> Option<LatticeRow> {
+        let y = -self.reach + k as f64 * self.row_height;
+        if y > self.reach {
+            return None;
+        }
+        let half = (self.reach * self.reach - y * y).max(0.0).sqrt();
+        let offset = if k.is_multiple_of(2) {
+            0.0
+        } else {
+            0.5 * self.spacing
+        };
+        Some(LatticeRow {
+            y,
+            offset,
+            spacing: self.spacing,
+            half,
+            first: ((-half - offset) / self.spacing).ceil() as i64,
+        })
+    }
+}
+
+impl LatticeRow {
+    fn x(&self, m: i64) -> f64 {
+        self.offset + m as f64 * self.spacing
+    }
+}
+
+fn too_few(config: &DrumConfig, fit: impl std::fmt::Display) -> Error {
+    let (n, d_max, big_r) = (config.n_grains(), config.grains.d_max, config.drum.radius);
+    Error::config(
+        "grains.n",
+        format!(
+            "grains.n = {n}: only {fit} disks of d_max = {d_max} fit in a drum of radius \
+             {big_r} m; allowed: fewer disks or a larger drum"
+        ),
+    )
+}
+
 /// `pack`'s error when the drum's lattice holds fewer than `config.n_grains()` sites, found by
 /// counting the sites the way `pack` deals them (no allocation, stops at n) so that validation
 /// refuses such a config before any run starts rather than in every run.
 pub fn check_fits(config: &DrumConfig) -> Result<()> {
     let n = config.n_grains() as u64;
-    let big_r = config.drum.radius;
-    let d_max = config.grains.d_max;
-    let s = 1.05 * d_max;
-    let row_h = s * 3f64.sqrt() / 2.0;
-    let reach = big_r - 0.5 * s;
+    let lattice = Lattice::new(config);
     let mut total = 0u64;
     let mut k = 0u64;
     while total < n {
-        let y = -reach + k as f64 * row_h;
-        if y > reach {
-            return Err(Error::config(
-                "grains.n",
-                format!(
-                    "grains.n = {n}: only {total} disks of d_max = {d_max} fit in a drum of \
-                     radius {big_r} m; allowed: fewer disks or a larger drum"
-                ),
-            ));
-        }
-        let half = (reach * reach - y * y).max(0.0).sqrt();
-        let offset = if k.is_multiple_of(2) { 0.0 } else { 0.5 * s };
-        let mut m = ((-half - offset) / s).ceil() as i64;
-        while offset + m as f64 * s <= half && total < n {
+        let row = lattice.row(k).ok_or_else(|| too_few(config, total))?;
+        let mut m = row.first;
+        while row.x(m) <= row.half && total < n {
             total += 1;
             m += 1;
         }
