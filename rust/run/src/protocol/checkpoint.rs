@@ -78,9 +78,10 @@ pub(super) fn decode_checkpoint(bytes: &[u8], path: &Path) -> Result<(Position, 
 
 fn decode(bytes: &[u8]) -> std::result::Result<(Position, Option<World>), String> {
     let head = CHECKPOINT_MAGIC.len();
-    if bytes.len() < head + 24 || &bytes[..head] != CHECKPOINT_MAGIC {
+    if bytes.len() < head + 24 {
         return Err("not a drumrheo checkpoint (bad magic)".into());
     }
+    let json_len = position_len(bytes)? as usize;
     let (body, tail) = bytes.split_at(bytes.len() - 8);
     if fnv1a(body) != u64::from_le_bytes(tail.try_into().expect("8 bytes")) {
         return Err("checksum mismatch: the file is damaged or truncated".into());
@@ -90,12 +91,10 @@ fn decode(bytes: &[u8]) -> std::result::Result<(Position, Option<World>), String
             .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")) as usize)
             .ok_or_else(|| "truncated".to_string())
     };
-    let json_len = read_len(head)?;
     let json = body
         .get(head + 8..head + 8 + json_len)
         .ok_or("truncated position")?;
-    let pos: Position =
-        serde_json::from_slice(json).map_err(|e| format!("bad position record: {e}"))?;
+    let pos = parse_position(json)?;
     let at = head + 8 + json_len;
     let state_len = read_len(at)?;
     let state = body
@@ -192,13 +191,10 @@ pub fn checkpoint_progress(path: &Path) -> Result<CheckpointProgress> {
 fn read_position(path: &Path) -> std::result::Result<Position, String> {
     use std::io::Read;
     let mut file = std::fs::File::open(path).map_err(|e| e.to_string())?;
-    let mut head = [0u8; CHECKPOINT_MAGIC.len() + 8];
+    let mut head = [0u8; HEAD_LEN];
     file.read_exact(&mut head)
         .map_err(|_| "not a drumrheo checkpoint (too short)".to_string())?;
-    if &head[..CHECKPOINT_MAGIC.len()] != CHECKPOINT_MAGIC {
-        return Err("not a drumrheo checkpoint (bad magic)".into());
-    }
-    let len = u64::from_le_bytes(head[CHECKPOINT_MAGIC.len()..].try_into().expect("8 bytes"));
+    let len = position_len(&head)?;
     let size = file.metadata().map_err(|e| e.to_string())?.len();
     if len > size.saturating_sub(head.len() as u64) {
         return Err("truncated position".into());
@@ -206,5 +202,22 @@ fn read_position(path: &Path) -> std::result::Result<Position, String> {
     let mut json = vec![0u8; len as usize];
     file.read_exact(&mut json)
         .map_err(|_| "truncated position".to_string())?;
-    serde_json::from_slice(&json).map_err(|e| format!("bad position record: {e}"))
+    parse_position(&json)
+}
+
+/// The magic and the position record's length (u64 LE): how both readers begin.
+const HEAD_LEN: usize = CHECKPOINT_MAGIC.len() + 8;
+
+/// The position record's length, from a checkpoint's first [`HEAD_LEN`] bytes.
+fn position_len(head: &[u8]) -> std::result::Result<u64, String> {
+    match head.get(..HEAD_LEN) {
+        Some(h) if h.starts_with(CHECKPOINT_MAGIC) => Ok(u64::from_le_bytes(
+            h[CHECKPOINT_MAGIC.len()..].try_into().expect("8 bytes"),
+        )),
+        _ => Err("not a drumrheo checkpoint (bad magic)".into()),
+    }
+}
+
+fn parse_position(json: &[u8]) -> std::result::Result<Position, String> {
+    serde_json::from_slice(json).map_err(|e| format!("bad position record: {e}"))
 }
