@@ -10,7 +10,7 @@
 //! Why column readers rather than the arrow record batch reader: they fill buffers that live
 //! as long as the work item, where record batches are fresh arrays for every batch, and the
 //! kernel wants plain slices of one type per column anyway (benchmarks/README.md, analysis,
-//! compares the two).
+//! compares the two). It also keeps the arrow crates out of the build.
 //!
 //! Chunks are a few thousand rows so that the decoded columns of a chunk stay in the core's L2
 //! cache between decoding and the kernel. A chunk holds the values of every column for the same
@@ -23,17 +23,18 @@ use std::fs::File;
 use std::path::Path;
 use std::sync::Arc;
 
-use arrow_schema::DataType;
-use parquet::arrow::arrow_reader::{ArrowReaderMetadata, ArrowReaderOptions};
-use parquet::basic::Type as PhysicalType;
+use parquet::basic::{ConvertedType, LogicalType, Type as PhysicalType};
 use parquet::column::reader::{get_column_reader, get_typed_column_reader, ColumnReaderImpl};
 use parquet::data_type::{DataType as ParquetType, DoubleType, FloatType, Int32Type};
+use parquet::file::metadata::{ParquetMetaData, ParquetMetaDataReader};
 use parquet::file::serialized_reader::SerializedPageReader;
+use parquet::schema::types::ColumnDescriptor;
 
 /// Rows per chunk: 4 Ki rows of the field pass' nine columns are ~300 KiB, inside L2.
 pub const CHUNK_ROWS: usize = 4 * 1024;
 
-/// The Arrow type a kernel reads a column as; each has one Parquet physical type.
+/// The type a kernel reads a column as (named as the dataset contract and pyarrow name it);
+/// each is one Parquet physical type.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kind {
     U32,
@@ -42,11 +43,11 @@ pub enum Kind {
 }
 
 impl Kind {
-    pub fn data_type(self) -> DataType {
+    fn name(self) -> &'static str {
         match self {
-            Kind::U32 => DataType::UInt32,
-            Kind::F32 => DataType::Float32,
-            Kind::F64 => DataType::Float64,
+            Kind::U32 => "UInt32",
+            Kind::F32 => "Float32",
+            Kind::F64 => "Float64",
         }
     }
 
@@ -56,6 +57,43 @@ impl Kind {
             Kind::F32 => PhysicalType::FLOAT,
             Kind::F64 => PhysicalType::DOUBLE,
         }
+    }
+
+    /// Whether the column holds this kind: the physical type, and for an integer the width
+    /// and sign its logical (or legacy converted) type gives, so an INT32 of signed ids is not
+    /// read as unsigned.
+    fn matches(self, column: &ColumnDescriptor) -> bool {
+        column.physical_type() == self.physical()
+            && (self != Kind::U32 || column_type_name(column) == "UInt32")
+    }
+}
+
+/// A column's type under the names arrow readers give it (Int32, UInt16, Float64, Utf8, …), for
+/// the messages that tell a user why a file was refused.
+fn column_type_name(column: &ColumnDescriptor) -> String {
+    let integer = |bits: i8, signed: bool| format!("{}Int{bits}", if signed { "" } else { "U" });
+    let legacy = column.converted_type();
+    match (column.physical_type(), column.logical_type_ref()) {
+        (PhysicalType::INT32 | PhysicalType::INT64, Some(LogicalType::Integer(int))) => {
+            integer(int.bit_width, int.is_signed)
+        }
+        (PhysicalType::INT32, None) => match legacy {
+            ConvertedType::UINT_8 => integer(8, false),
+            ConvertedType::UINT_16 => integer(16, false),
+            ConvertedType::UINT_32 => integer(32, false),
+            ConvertedType::INT_8 => integer(8, true),
+            ConvertedType::INT_16 => integer(16, true),
+            _ => integer(32, true),
+        },
+        (PhysicalType::INT64, None) => match legacy {
+            ConvertedType::UINT_64 => integer(64, false),
+            _ => integer(64, true),
+        },
+        (PhysicalType::FLOAT, _) => "Float32".into(),
+        (PhysicalType::DOUBLE, _) => "Float64".into(),
+        (PhysicalType::BYTE_ARRAY, Some(LogicalType::String)) => "Utf8".into(),
+        (physical, Some(logical)) => format!("{physical} ({logical:?})"),
+        (physical, None) => physical.to_string(),
     }
 }
 
@@ -132,7 +170,7 @@ impl Chunk {
 /// A file's footer with the projection to the columns a pass needs (each checked for presence
 /// and type when opened).
 pub struct ProjectedFile {
-    pub meta: ArrowReaderMetadata,
+    pub meta: ParquetMetaData,
     specs: Vec<ColumnSpec>,
     /// leaf (column chunk) index of each spec
     leaves: Vec<usize>,
@@ -143,29 +181,32 @@ impl ProjectedFile {
     /// caller does).
     pub fn open(path: &Path, specs: &[ColumnSpec]) -> Result<Self, String> {
         let file = File::open(path).map_err(|e| format!("cannot open ({e})"))?;
-        let meta = ArrowReaderMetadata::load(&file, ArrowReaderOptions::new())
+        let meta = ParquetMetaDataReader::new()
+            .parse_and_finish(&file)
             .map_err(|e| format!("not a readable Parquet file ({e})"))?;
-        let schema = meta.schema().clone();
+        let schema = meta.file_metadata().schema_descr();
         let mut leaves = Vec::with_capacity(specs.len());
         for spec in specs {
             let name = spec.name;
-            let k = schema
-                .index_of(name)
-                .map_err(|_| format!("no column '{name}' (a grains table needs it)"))?;
-            let got = schema.field(k).data_type();
-            let want = spec.kind.data_type();
-            if *got != want {
-                return Err(format!("column '{name}' has type {got}, expected {want}"));
-            }
+            let top = schema.root_schema().get_fields();
+            let field = top
+                .iter()
+                .find(|f| f.name() == name)
+                .ok_or_else(|| format!("no column '{name}' (a grains table needs it)"))?;
+            let want = spec.kind.name();
             // a primitive top-level field is the one leaf whose path is its name
-            let leaf = meta
-                .parquet_schema()
+            let leaf = schema
                 .columns()
                 .iter()
                 .position(|c| c.path().parts() == [name])
-                .ok_or_else(|| format!("column '{name}' is not a flat column"))?;
-            let descr = meta.parquet_schema().column(leaf);
-            if descr.physical_type() != spec.kind.physical() || descr.max_rep_level() > 0 {
+                .filter(|_| field.is_primitive())
+                .ok_or_else(|| format!("column '{name}' is not a flat {want} column"))?;
+            let descr = schema.column(leaf);
+            if !spec.kind.matches(&descr) {
+                let got = column_type_name(&descr);
+                return Err(format!("column '{name}' has type {got}, expected {want}"));
+            }
+            if descr.max_rep_level() > 0 {
                 return Err(format!("column '{name}' is not a flat {want} column"));
             }
             leaves.push(leaf);
@@ -178,7 +219,7 @@ impl ProjectedFile {
     }
 
     pub fn num_row_groups(&self) -> usize {
-        self.meta.metadata().num_row_groups()
+        self.meta.num_row_groups()
     }
 
     /// Reads row group `row_group` of `file` (this footer's file) in chunks of at most
@@ -189,7 +230,7 @@ impl ProjectedFile {
         row_group: usize,
         mut f: impl FnMut(&Chunk) -> Result<(), String>,
     ) -> Result<(), String> {
-        let rg = self.meta.metadata().row_group(row_group);
+        let rg = self.meta.row_group(row_group);
         let rows = usize::try_from(rg.num_rows())
             .map_err(|_| format!("row group {row_group}: negative row count"))?;
         let file = Arc::new(

@@ -5,7 +5,6 @@
 
 use std::path::PathBuf;
 
-use arrow_schema::ArrowError;
 use drumrheo_engine::EngineError;
 use parquet::errors::ParquetError;
 
@@ -35,13 +34,6 @@ pub enum Error {
         path: PathBuf,
         #[source]
         source: ParquetError,
-    },
-    /// The columns did not form a valid record batch.
-    #[error("{}: arrow: {source}", path.display())]
-    Arrow {
-        path: PathBuf,
-        #[source]
-        source: ArrowError,
     },
     /// A sink's caller broke the contract: mismatched column lengths, wrong table, bad metadata.
     #[error("{}: {message}", path.display())]
@@ -109,10 +101,7 @@ impl Error {
     pub fn kind(&self) -> ErrorKind {
         match self {
             Error::Config { .. } => ErrorKind::Config,
-            Error::Io { .. }
-            | Error::Parquet { .. }
-            | Error::Arrow { .. }
-            | Error::Record { .. } => ErrorKind::Io,
+            Error::Io { .. } | Error::Parquet { .. } | Error::Record { .. } => ErrorKind::Io,
             Error::State(_) | Error::Checkpoint { .. } => ErrorKind::Checkpoint,
             Error::Engine(_) => ErrorKind::Engine,
             Error::Run { source, .. } => source.kind(),

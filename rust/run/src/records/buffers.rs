@@ -1,135 +1,103 @@
-//! The raw columns a sink buffers between batches, lent to Arrow without copying and taken
-//! back after each batch, so a warm sink allocates nothing per frame.
+//! The raw columns a sink buffers between batches, kept in the Parquet physical type of their
+//! column (unsigned integers as the `i32`/`i64` that carry their bits), so a batch goes to the
+//! column encoders as plain slices and the same allocations serve every batch of the run.
 
-use std::sync::Arc;
-
-use arrow_array::builder::StringBuilder;
-use arrow_array::types::{
-    ArrowPrimitiveType, Float32Type, Float64Type, Int32Type, UInt16Type, UInt32Type, UInt64Type,
-    UInt8Type,
+use parquet::column::writer::{get_typed_column_writer_mut, ColumnWriter};
+use parquet::data_type::{
+    ByteArray, ByteArrayType, DataType, DoubleType, FloatType, Int32Type, Int64Type,
 };
-use arrow_array::{Array, ArrayRef, PrimitiveArray};
+use parquet::errors::Result;
 
 use super::schema::Table;
-
-/// A column's storage, lent to Arrow for one batch and taken back afterwards.
-///
-/// `Buffer::from_vec` wraps the `Vec`'s allocation without copying and `Buffer::into_vec` gives
-/// it back once the batch is dropped, so the allocation lives as long as the sink.
-pub(super) struct Col<T: ArrowPrimitiveType> {
-    pub(super) values: Vec<T::Native>,
-}
-
-impl<T: ArrowPrimitiveType> Col<T> {
-    pub(super) fn new() -> Self {
-        Col { values: Vec::new() }
-    }
-
-    pub(super) fn lend(&mut self) -> ArrayRef {
-        let values = std::mem::take(&mut self.values);
-        Arc::new(PrimitiveArray::<T>::new(values.into(), None))
-    }
-
-    /// Returns whether the allocation came back; if the encoder kept a reference (it does not
-    /// in parquet 60) the column simply allocates anew, with the same capacity.
-    pub(super) fn reclaim(&mut self, array: ArrayRef, capacity_hint: usize) -> bool {
-        let owned = array.as_any().downcast_ref::<PrimitiveArray<T>>().cloned();
-        drop(array);
-        let back = owned.and_then(|a| a.into_parts().1.into_inner().into_vec::<T::Native>().ok());
-        match back {
-            Some(mut v) => {
-                v.clear();
-                self.values = v;
-                true
-            }
-            None => {
-                self.values = Vec::with_capacity(capacity_hint);
-                false
-            }
-        }
-    }
-}
 
 /// Per-table raw columns, in schema order.
 pub(super) enum Buffers {
     Grains {
-        frame: Col<UInt32Type>,
-        t: Col<Float64Type>,
-        grain: Col<UInt32Type>,
-        radius: Col<Float32Type>,
+        frame: Vec<i32>,
+        t: Vec<f64>,
+        grain: Vec<i32>,
+        radius: Vec<f32>,
         /// x, y, vx, vy, omega, sxx, sxy, syx, syy.
-        reals: [Col<Float64Type>; 9],
-        n_contacts: Col<UInt16Type>,
+        reals: [Vec<f64>; 9],
+        n_contacts: Vec<i32>,
     },
     Contacts {
-        frame: Col<UInt32Type>,
-        i: Col<Int32Type>,
-        j: Col<Int32Type>,
+        frame: Vec<i32>,
+        i: Vec<i32>,
+        j: Vec<i32>,
         /// cx, cy, nx, ny, gap, rn, rt.
-        reals: [Col<Float64Type>; 7],
-        status: Col<UInt8Type>,
+        reals: [Vec<f64>; 7],
+        status: Vec<i32>,
     },
     Stats {
-        frame: Col<Int32Type>,
-        step: Col<UInt64Type>,
-        t: Col<Float64Type>,
-        phase: StringBuilder,
-        kinetic_energy: Col<Float64Type>,
-        active_contacts: Col<UInt32Type>,
-        candidate_contacts: Col<UInt32Type>,
-        sweeps_mean: Col<Float64Type>,
-        sweeps_max: Col<UInt32Type>,
-        unconverged_steps: Col<UInt32Type>,
+        frame: Vec<i32>,
+        step: Vec<i64>,
+        t: Vec<f64>,
+        phase: Vec<ByteArray>,
+        kinetic_energy: Vec<f64>,
+        active_contacts: Vec<i32>,
+        candidate_contacts: Vec<i32>,
+        sweeps_mean: Vec<f64>,
+        sweeps_max: Vec<i32>,
+        unconverged_steps: Vec<i32>,
         /// max_overlap_d, wall_torque, wall_power, surface_angle_deg.
-        tail: [Col<Float64Type>; 4],
+        tail: [Vec<f64>; 4],
     },
+}
+
+/// The bits of an unsigned value in the signed type Parquet stores it as; readers get the
+/// unsigned value back from the column's logical type (schema.rs).
+pub(super) fn u32_bits(v: u32) -> i32 {
+    v as i32
 }
 
 impl Buffers {
     pub(super) fn new(table: Table) -> Self {
         match table {
             Table::Grains => Buffers::Grains {
-                frame: Col::new(),
-                t: Col::new(),
-                grain: Col::new(),
-                radius: Col::new(),
-                reals: std::array::from_fn(|_| Col::new()),
-                n_contacts: Col::new(),
+                frame: Vec::new(),
+                t: Vec::new(),
+                grain: Vec::new(),
+                radius: Vec::new(),
+                reals: Default::default(),
+                n_contacts: Vec::new(),
             },
             Table::Contacts => Buffers::Contacts {
-                frame: Col::new(),
-                i: Col::new(),
-                j: Col::new(),
-                reals: std::array::from_fn(|_| Col::new()),
-                status: Col::new(),
+                frame: Vec::new(),
+                i: Vec::new(),
+                j: Vec::new(),
+                reals: Default::default(),
+                status: Vec::new(),
             },
             Table::Stats => Buffers::Stats {
-                frame: Col::new(),
-                step: Col::new(),
-                t: Col::new(),
-                phase: StringBuilder::new(),
-                kinetic_energy: Col::new(),
-                active_contacts: Col::new(),
-                candidate_contacts: Col::new(),
-                sweeps_mean: Col::new(),
-                sweeps_max: Col::new(),
-                unconverged_steps: Col::new(),
-                tail: std::array::from_fn(|_| Col::new()),
+                frame: Vec::new(),
+                step: Vec::new(),
+                t: Vec::new(),
+                phase: Vec::new(),
+                kinetic_energy: Vec::new(),
+                active_contacts: Vec::new(),
+                candidate_contacts: Vec::new(),
+                sweeps_mean: Vec::new(),
+                sweeps_max: Vec::new(),
+                unconverged_steps: Vec::new(),
+                tail: Default::default(),
             },
         }
     }
 
     pub(super) fn rows(&self) -> usize {
         match self {
-            Buffers::Grains { frame, .. } => frame.values.len(),
-            Buffers::Contacts { frame, .. } => frame.values.len(),
-            Buffers::Stats { frame, .. } => frame.values.len(),
+            Buffers::Grains { frame, .. } => frame.len(),
+            Buffers::Contacts { frame, .. } => frame.len(),
+            Buffers::Stats { frame, .. } => frame.len(),
         }
     }
 
-    /// Moves the buffered rows into arrays, in schema order, leaving the buffers empty.
-    pub(super) fn lend(&mut self) -> Vec<ArrayRef> {
-        let mut out: Vec<ArrayRef> = Vec::with_capacity(14);
+    /// Encodes the buffered rows into `writers` (one per column, in schema order) and empties
+    /// the buffers, keeping their allocations.
+    pub(super) fn encode_into(&mut self, writers: &mut [ColumnWriter<'static>]) -> Result<()> {
+        let mut writers = writers.iter_mut();
+        let mut next = || writers.next().expect("one column writer per column");
         match self {
             Buffers::Grains {
                 frame,
@@ -139,9 +107,14 @@ impl Buffers {
                 reals,
                 n_contacts,
             } => {
-                out.extend([frame.lend(), t.lend(), grain.lend(), radius.lend()]);
-                out.extend(reals.iter_mut().map(Col::lend));
-                out.push(n_contacts.lend());
+                encode::<Int32Type>(next(), frame)?;
+                encode::<DoubleType>(next(), t)?;
+                encode::<Int32Type>(next(), grain)?;
+                encode::<FloatType>(next(), radius)?;
+                for col in reals.iter_mut() {
+                    encode::<DoubleType>(next(), col)?;
+                }
+                encode::<Int32Type>(next(), n_contacts)?;
             }
             Buffers::Contacts {
                 frame,
@@ -150,9 +123,13 @@ impl Buffers {
                 reals,
                 status,
             } => {
-                out.extend([frame.lend(), i.lend(), j.lend()]);
-                out.extend(reals.iter_mut().map(Col::lend));
-                out.push(status.lend());
+                encode::<Int32Type>(next(), frame)?;
+                encode::<Int32Type>(next(), i)?;
+                encode::<Int32Type>(next(), j)?;
+                for col in reals.iter_mut() {
+                    encode::<DoubleType>(next(), col)?;
+                }
+                encode::<Int32Type>(next(), status)?;
             }
             Buffers::Stats {
                 frame,
@@ -167,91 +144,28 @@ impl Buffers {
                 unconverged_steps,
                 tail,
             } => {
-                out.extend([frame.lend(), step.lend(), t.lend()]);
-                // Stats are a few hundred rows per file: a fresh string buffer costs nothing.
-                out.push(Arc::new(phase.finish()));
-                out.extend([
-                    kinetic_energy.lend(),
-                    active_contacts.lend(),
-                    candidate_contacts.lend(),
-                    sweeps_mean.lend(),
-                    sweeps_max.lend(),
-                    unconverged_steps.lend(),
-                ]);
-                out.extend(tail.iter_mut().map(Col::lend));
+                encode::<Int32Type>(next(), frame)?;
+                encode::<Int64Type>(next(), step)?;
+                encode::<DoubleType>(next(), t)?;
+                encode::<ByteArrayType>(next(), phase)?;
+                encode::<DoubleType>(next(), kinetic_energy)?;
+                encode::<Int32Type>(next(), active_contacts)?;
+                encode::<Int32Type>(next(), candidate_contacts)?;
+                encode::<DoubleType>(next(), sweeps_mean)?;
+                encode::<Int32Type>(next(), sweeps_max)?;
+                encode::<Int32Type>(next(), unconverged_steps)?;
+                for col in tail.iter_mut() {
+                    encode::<DoubleType>(next(), col)?;
+                }
             }
         }
-        out
+        Ok(())
     }
+}
 
-    /// Takes the allocations back from a written batch; returns how many columns had to
-    /// allocate anew (0 once warm; the tests check it).
-    pub(super) fn reclaim(&mut self, arrays: Vec<ArrayRef>, hint: usize) -> usize {
-        let mut it = arrays.into_iter();
-        let mut next = || it.next().expect("one array per column");
-        let mut lost = 0;
-        let mut r = |ok: bool| lost += usize::from(!ok);
-        match self {
-            Buffers::Grains {
-                frame,
-                t,
-                grain,
-                radius,
-                reals,
-                n_contacts,
-            } => {
-                r(frame.reclaim(next(), hint));
-                r(t.reclaim(next(), hint));
-                r(grain.reclaim(next(), hint));
-                r(radius.reclaim(next(), hint));
-                for c in reals.iter_mut() {
-                    r(c.reclaim(next(), hint));
-                }
-                r(n_contacts.reclaim(next(), hint));
-            }
-            Buffers::Contacts {
-                frame,
-                i,
-                j,
-                reals,
-                status,
-            } => {
-                r(frame.reclaim(next(), hint));
-                r(i.reclaim(next(), hint));
-                r(j.reclaim(next(), hint));
-                for c in reals.iter_mut() {
-                    r(c.reclaim(next(), hint));
-                }
-                r(status.reclaim(next(), hint));
-            }
-            Buffers::Stats {
-                frame,
-                step,
-                t,
-                phase: _,
-                kinetic_energy,
-                active_contacts,
-                candidate_contacts,
-                sweeps_mean,
-                sweeps_max,
-                unconverged_steps,
-                tail,
-            } => {
-                r(frame.reclaim(next(), hint));
-                r(step.reclaim(next(), hint));
-                r(t.reclaim(next(), hint));
-                let _phase = next();
-                r(kinetic_energy.reclaim(next(), hint));
-                r(active_contacts.reclaim(next(), hint));
-                r(candidate_contacts.reclaim(next(), hint));
-                r(sweeps_mean.reclaim(next(), hint));
-                r(sweeps_max.reclaim(next(), hint));
-                r(unconverged_steps.reclaim(next(), hint));
-                for c in tail.iter_mut() {
-                    r(c.reclaim(next(), hint));
-                }
-            }
-        }
-        lost
-    }
+/// Every column is required (no definition levels) and flat (no repetition levels).
+fn encode<T: DataType>(writer: &mut ColumnWriter<'static>, values: &mut Vec<T::T>) -> Result<()> {
+    get_typed_column_writer_mut::<T>(writer).write_batch(values, None, None)?;
+    values.clear();
+    Ok(())
 }

@@ -4,11 +4,10 @@
 use std::fs::{self, File};
 use std::path::{Path, PathBuf};
 
-use arrow_array::cast::AsArray;
-use arrow_array::types::{ArrowPrimitiveType, Float64Type};
-use arrow_array::{ArrayRef, RecordBatch};
-use arrow_schema::{Schema, SchemaRef};
-use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use parquet::basic::Repetition;
+use parquet::column::reader::get_typed_column_reader;
+use parquet::data_type::{DataType as ParquetType, DoubleType, Int32Type};
+use parquet::file::reader::{FileReader, SerializedFileReader};
 use rand_core::Rng as _;
 use rand_pcg::Pcg64Mcg;
 
@@ -207,63 +206,88 @@ pub(super) fn stats_row(k: usize) -> StatsRow {
 
 pub(super) const META: &str = r#"{"schema_version":1,"package_version":"0.1.0","rpm":6.0,"run":0,"seed":42,"config":{"grains":7183}}"#;
 
-pub(super) fn read_all(path: &Path) -> (Vec<RecordBatch>, String, usize, SchemaRef) {
-    let file = File::open(path).unwrap();
-    let builder = ParquetRecordBatchReaderBuilder::try_new(file).unwrap();
-    let meta = builder.metadata().file_metadata();
-    let kv = meta
-        .key_value_metadata()
-        .unwrap()
-        .iter()
-        .find(|kv| kv.key == METADATA_KEY)
-        .and_then(|kv| kv.value.clone())
-        .unwrap();
-    assert_eq!(meta.created_by(), Some(CREATED_BY));
-    assert_eq!(
-        builder
-            .schema()
-            .metadata()
-            .get(METADATA_KEY)
-            .map(String::as_str),
-        Some(kv.as_str())
-    );
-    let row_groups = builder.metadata().num_row_groups();
-    let schema = builder.schema().clone();
-    let batches = builder
-        .build()
-        .unwrap()
-        .collect::<Result<Vec<_>, _>>()
-        .unwrap();
-    (batches, kv, row_groups, schema)
+/// A written file taken apart again with the parquet crate's own readers.
+pub(super) struct ReadBack {
+    reader: SerializedFileReader<File>,
+    /// The `drumrheo` key-value entry.
+    pub(super) kv: String,
+    pub(super) row_groups: usize,
 }
 
-pub(super) fn concat(batches: &[RecordBatch], col: &str) -> Vec<ArrayRef> {
-    batches
-        .iter()
-        .map(|b| b.column_by_name(col).unwrap().clone())
-        .collect()
-}
+impl ReadBack {
+    pub(super) fn open(path: &Path) -> Self {
+        let reader = SerializedFileReader::new(File::open(path).unwrap()).unwrap();
+        let meta = reader.metadata().file_metadata();
+        assert_eq!(meta.created_by(), Some(CREATED_BY));
+        let kv = meta
+            .key_value_metadata()
+            .unwrap()
+            .iter()
+            .find(|kv| kv.key == METADATA_KEY)
+            .and_then(|kv| kv.value.clone())
+            .unwrap();
+        let row_groups = reader.metadata().num_row_groups();
+        ReadBack {
+            reader,
+            kv,
+            row_groups,
+        }
+    }
 
-pub(super) fn f64s(batches: &[RecordBatch], col: &str) -> Vec<f64> {
-    concat(batches, col)
-        .iter()
-        .flat_map(|a| a.as_primitive::<Float64Type>().values().to_vec())
-        .collect()
-}
+    pub(super) fn rows(&self) -> usize {
+        self.reader.metadata().file_metadata().num_rows() as usize
+    }
 
-pub(super) fn prims<T: ArrowPrimitiveType>(batches: &[RecordBatch], col: &str) -> Vec<T::Native> {
-    concat(batches, col)
-        .iter()
-        .flat_map(|a| a.as_primitive::<T>().values().to_vec())
-        .collect()
-}
+    /// Every value of column `name`, row groups in order, as its physical type.
+    pub(super) fn column<T: ParquetType>(&self, name: &str) -> Vec<T::T> {
+        let schema = self.reader.metadata().file_metadata().schema_descr();
+        let leaf = (0..schema.num_columns())
+            .find(|&k| schema.column(k).name() == name)
+            .unwrap_or_else(|| panic!("no column {name}"));
+        let mut out = Vec::new();
+        for g in 0..self.row_groups {
+            let row_group = self.reader.get_row_group(g).unwrap();
+            let rows = row_group.metadata().num_rows() as usize;
+            let mut column =
+                get_typed_column_reader::<T>(row_group.get_column_reader(leaf).unwrap());
+            let (records, _, _) = column.read_records(rows, None, None, &mut out).unwrap();
+            assert_eq!(records, rows, "column {name}, row group {g}");
+        }
+        out
+    }
 
-pub(super) fn assert_schema(schema: &Schema, table: Table) {
-    let expected = table.schema();
-    assert_eq!(schema.fields().len(), expected.fields().len());
-    for (got, want) in schema.fields().iter().zip(expected.fields()) {
-        assert_eq!(got.name(), want.name());
-        assert_eq!(got.data_type(), want.data_type(), "column {}", got.name());
-        assert!(!got.is_nullable(), "column {} nullable", got.name());
+    pub(super) fn f64s(&self, name: &str) -> Vec<f64> {
+        self.column::<DoubleType>(name)
+    }
+
+    /// An unsigned column stored as INT32: the bits are the values'.
+    pub(super) fn u32s(&self, name: &str) -> Vec<u32> {
+        self.column::<Int32Type>(name)
+            .into_iter()
+            .map(|v| v as u32)
+            .collect()
+    }
+
+    /// The file's columns are the table's, in order, with its physical and logical types, all
+    /// required.
+    pub(super) fn assert_schema(&self, table: Table) {
+        let schema = self.reader.metadata().file_metadata().schema_descr();
+        let want = table.columns();
+        assert_eq!(schema.num_columns(), want.len());
+        for (k, &(name, ty)) in want.iter().enumerate() {
+            let got = schema.column(k);
+            assert_eq!(got.name(), name);
+            assert_eq!(got.physical_type(), ty.physical(), "column {name}");
+            assert_eq!(
+                got.logical_type_ref(),
+                ty.logical().as_ref(),
+                "column {name}"
+            );
+            assert_eq!(
+                got.self_type().get_basic_info().repetition(),
+                Repetition::REQUIRED,
+                "column {name} nullable"
+            );
+        }
     }
 }

@@ -2,13 +2,6 @@
 //! `drumrheo` key-value metadata") and a pinned `created_by`, so that identical runs give
 //! identical bytes.
 
-use std::collections::HashMap;
-use std::sync::Arc;
-
-use arrow_schema::SchemaRef;
-
-use super::schema::Table;
-
 /// Key of the key-value metadata entry that carries the run description (docs/dataset.md).
 pub const METADATA_KEY: &str = "drumrheo";
 
@@ -24,21 +17,4 @@ pub(super) fn metadata_problem(metadata_json: &str) -> Option<String> {
         Ok(_) => Some("metadata_json is not a JSON object".into()),
         Err(e) => Some(format!("metadata_json is not valid JSON: {e}")),
     }
-}
-
-/// The table's Arrow schema carrying the entry too: pyarrow shows a file's key-value metadata
-/// only through the embedded Arrow schema when there is one, so without this
-/// `pq.read_schema(f).metadata` would lack it. The map must keep this single entry: it is a
-/// `HashMap`, so several would serialise in random order.
-pub(super) fn schema_with_metadata(table: Table, metadata_json: &str) -> SchemaRef {
-    Arc::new(
-        table
-            .schema()
-            .as_ref()
-            .clone()
-            .with_metadata(HashMap::from([(
-                METADATA_KEY.to_string(),
-                metadata_json.to_string(),
-            )])),
-    )
 }

@@ -13,17 +13,21 @@
 //!   `frames_per_row_group` frames (a burst also measured slower: benchmarks/README.md). The row
 //!   group is closed every `frames_per_row_group` frames, so what stays in memory is one row group
 //!   of *compressed* pages plus one batch of raw columns, whatever the length of the run. The
-//!   `Vec`s are lent to Arrow without copying and taken back after each batch ([`buffers`]).
+//!   raw columns keep their Parquet physical types and their allocations from batch to batch
+//!   ([`buffers`]); a row group's columns are encoded side by side in memory and reach the file
+//!   whole when it closes ([`column_chunks`]).
 //! * **Determinism.** Same inputs give byte-identical files: the parquet writer embeds no
 //!   timestamp, `created_by` is pinned to `"drumrheo <version>"`, and the only metadata are ours
-//!   (`drumrheo`) and the Arrow schema, both functions of the inputs ([`metadata`]).
+//!   (`drumrheo`), a function of the inputs ([`metadata`]).
 //!
 //! Files: [`schema`] (the tables' columns), [`metadata`] (what a file says about itself),
-//! [`options`] (encoder settings and why), [`buffers`] (the raw columns), [`sink`] (the writer),
+//! [`options`] (encoder settings and why), [`buffers`] (the raw columns), [`column_chunks`]
+//! (the open row group), [`sink`] (the writer),
 //! [`atomic`] (the `.tmp` + rename helper, also used for checkpoints).
 
 pub mod atomic;
 mod buffers;
+mod column_chunks;
 pub mod metadata;
 mod options;
 pub mod schema;

@@ -3,7 +3,8 @@
 
 use std::sync::Arc;
 
-use arrow_schema::{DataType, Field, Schema, SchemaRef};
+use parquet::basic::{IntType, LogicalType, Repetition, Type as PhysicalType};
+use parquet::schema::types::{Type, TypePtr};
 use serde::{Deserialize, Serialize};
 
 use crate::protocol::Phase;
@@ -29,18 +30,24 @@ impl Table {
         }
     }
 
-    /// The Arrow schema of the table, exactly as docs/dataset.md lists it; every column non-nullable.
-    pub fn schema(self) -> SchemaRef {
-        let fields: Vec<Field> = self
+    /// The table's Parquet schema, exactly as docs/dataset.md lists it: every column a required
+    /// leaf of the root message, unsigned integers marked by their logical type.
+    pub fn parquet_schema(self) -> TypePtr {
+        let fields: Vec<TypePtr> = self
             .columns()
             .iter()
-            .map(|(name, ty)| Field::new(*name, ty.clone(), false))
+            .map(|&(name, ty)| Arc::new(ty.leaf(name)))
             .collect();
-        Arc::new(Schema::new(fields))
+        Arc::new(
+            Type::group_type_builder("schema")
+                .with_fields(fields)
+                .build()
+                .expect("the tables' schemas are valid"),
+        )
     }
 
-    pub(crate) fn columns(self) -> &'static [(&'static str, DataType)] {
-        use DataType::*;
+    pub(crate) fn columns(self) -> &'static [(&'static str, ColumnType)] {
+        use ColumnType::*;
         match self {
             Table::Grains => &[
                 ("frame", UInt32),
@@ -75,7 +82,7 @@ impl Table {
                 ("frame", Int32),
                 ("step", UInt64),
                 ("t", Float64),
-                ("phase", Utf8),
+                ("phase", Str),
                 ("kinetic_energy", Float64),
                 ("active_contacts", UInt32),
                 ("candidate_contacts", UInt32),
@@ -101,6 +108,63 @@ impl Table {
             // A few hundred rows a file: not worth a special case.
             Table::Stats => &[],
         }
+    }
+}
+
+/// A column's type as the dataset contract names it (docs/dataset.md), the names pyarrow and
+/// polars show. Each is one Parquet physical type plus, for unsigned integers and text, the
+/// logical type that tells a reader how to read the bits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ColumnType {
+    UInt8,
+    UInt16,
+    UInt32,
+    Int32,
+    UInt64,
+    Float32,
+    Float64,
+    /// UTF-8 text.
+    Str,
+}
+
+impl ColumnType {
+    pub fn physical(self) -> PhysicalType {
+        match self {
+            ColumnType::UInt8 | ColumnType::UInt16 | ColumnType::UInt32 | ColumnType::Int32 => {
+                PhysicalType::INT32
+            }
+            ColumnType::UInt64 => PhysicalType::INT64,
+            ColumnType::Float32 => PhysicalType::FLOAT,
+            ColumnType::Float64 => PhysicalType::DOUBLE,
+            ColumnType::Str => PhysicalType::BYTE_ARRAY,
+        }
+    }
+
+    /// As the arrow writer marked them, so that files read back with the same types:
+    /// signed 32-bit integers and floats carry none.
+    pub fn logical(self) -> Option<LogicalType> {
+        let unsigned = |bit_width| {
+            LogicalType::Integer(IntType {
+                bit_width,
+                is_signed: false,
+            })
+        };
+        match self {
+            ColumnType::UInt8 => Some(unsigned(8)),
+            ColumnType::UInt16 => Some(unsigned(16)),
+            ColumnType::UInt32 => Some(unsigned(32)),
+            ColumnType::UInt64 => Some(unsigned(64)),
+            ColumnType::Str => Some(LogicalType::String),
+            ColumnType::Int32 | ColumnType::Float32 | ColumnType::Float64 => None,
+        }
+    }
+
+    fn leaf(self, name: &str) -> Type {
+        Type::primitive_type_builder(name, self.physical())
+            .with_repetition(Repetition::REQUIRED)
+            .with_logical_type(self.logical())
+            .build()
+            .expect("a primitive column with a matching logical type is valid")
     }
 }
 

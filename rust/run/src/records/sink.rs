@@ -4,14 +4,15 @@
 use std::fs::{self, File};
 use std::path::{Path, PathBuf};
 
-use arrow_array::RecordBatch;
-use arrow_schema::SchemaRef;
-use parquet::arrow::ArrowWriter;
+use std::sync::Arc;
+
 use parquet::errors::ParquetError;
+use parquet::file::writer::SerializedFileWriter;
 
 use super::atomic::{sync_parent_dir, tmp_path_for};
-use super::buffers::Buffers;
-use super::metadata::{metadata_problem, schema_with_metadata};
+use super::buffers::{u32_bits, Buffers};
+use super::column_chunks::OpenRowGroup;
+use super::metadata::metadata_problem;
 use super::options::{writer_properties, Tuning};
 use super::schema::{ContactColumns, GrainColumns, StatsRow, Table};
 use crate::error::{Error, Result};
@@ -23,16 +24,14 @@ pub struct ParquetSink {
     final_path: PathBuf,
     tmp_path: PathBuf,
     table: Table,
-    schema: SchemaRef,
     /// `None` once finished or aborted; Drop deletes the `.tmp` file while it is `Some`.
-    writer: Option<ArrowWriter<File>>,
+    writer: Option<SerializedFileWriter<File>>,
+    /// The column encoders of the row group in progress; `None` until its first batch.
+    row_group: Option<OpenRowGroup>,
     pub(super) buffers: Buffers,
     frames_per_row_group: usize,
     batch_rows: usize,
     frames_in_group: usize,
-    /// Largest batch seen, so a column that must allocate anew does so only once.
-    batch_capacity: usize,
-    pub(super) lost_allocations: usize,
 }
 
 impl std::fmt::Debug for ParquetSink {
@@ -94,28 +93,26 @@ impl ParquetSink {
         }
         let file = File::create(&tmp_path).map_err(io)?;
 
-        let schema = schema_with_metadata(table, metadata_json);
-        let props = writer_properties(table, metadata_json, tuning);
-        let writer = ArrowWriter::try_new(file, schema.clone(), Some(props)).map_err(|source| {
-            let _ = fs::remove_file(&tmp_path);
-            Error::Parquet {
-                path: tmp_path.clone(),
-                source,
-            }
-        })?;
+        let props = Arc::new(writer_properties(table, metadata_json, tuning));
+        let writer =
+            SerializedFileWriter::new(file, table.parquet_schema(), props).map_err(|source| {
+                let _ = fs::remove_file(&tmp_path);
+                Error::Parquet {
+                    path: tmp_path.clone(),
+                    source,
+                }
+            })?;
 
         Ok(ParquetSink {
             final_path: final_path.to_path_buf(),
             tmp_path,
             table,
-            schema,
             writer: Some(writer),
+            row_group: None,
             buffers: Buffers::new(table),
             frames_per_row_group,
             batch_rows: tuning.batch_rows,
             frames_in_group: 0,
-            batch_capacity: 0,
-            lost_allocations: 0,
         })
     }
 
@@ -160,18 +157,18 @@ impl ParquetSink {
         else {
             unreachable!("buffers match the table, checked above")
         };
-        frame_col.values.extend(std::iter::repeat_n(frame, n));
-        t_col.values.extend(std::iter::repeat_n(t, n));
-        grain.values.extend(0..n as u32);
+        frame_col.extend(std::iter::repeat_n(u32_bits(frame), n));
+        t_col.extend(std::iter::repeat_n(t, n));
+        grain.extend((0..n as u32).map(u32_bits));
         // The schema stores radii as f32: they are drawn once and 7 digits are plenty.
-        radius.values.extend(cols.radius.iter().map(|&r| r as f32));
+        radius.extend(cols.radius.iter().map(|&r| r as f32));
         let sources = [
             cols.x, cols.y, cols.vx, cols.vy, cols.omega, cols.sxx, cols.sxy, cols.syx, cols.syy,
         ];
         for (col, src) in reals.iter_mut().zip(sources) {
-            col.values.extend_from_slice(src);
+            col.extend_from_slice(src);
         }
-        n_contacts.values.extend_from_slice(cols.n_contacts);
+        n_contacts.extend(cols.n_contacts.iter().map(|&k| i32::from(k)));
         self.end_frame()
     }
 
@@ -201,16 +198,16 @@ impl ParquetSink {
         else {
             unreachable!("buffers match the table, checked above")
         };
-        frame_col.values.extend(std::iter::repeat_n(frame, n));
-        i.values.extend_from_slice(cols.i);
-        j.values.extend_from_slice(cols.j);
+        frame_col.extend(std::iter::repeat_n(u32_bits(frame), n));
+        i.extend_from_slice(cols.i);
+        j.extend_from_slice(cols.j);
         let sources = [
             cols.cx, cols.cy, cols.nx, cols.ny, cols.gap, cols.rn, cols.rt,
         ];
         for (col, src) in reals.iter_mut().zip(sources) {
-            col.values.extend_from_slice(src);
+            col.extend_from_slice(src);
         }
-        status.values.extend_from_slice(cols.status);
+        status.extend(cols.status.iter().map(|&s| i32::from(s)));
         self.end_frame()
     }
 
@@ -233,16 +230,17 @@ impl ParquetSink {
         else {
             unreachable!("buffers match the table, checked above")
         };
-        frame.values.push(row.frame);
-        step.values.push(row.step);
-        t.values.push(row.t);
-        phase.append_value(row.phase.as_str());
-        kinetic_energy.values.push(row.kinetic_energy);
-        active_contacts.values.push(row.active_contacts);
-        candidate_contacts.values.push(row.candidate_contacts);
-        sweeps_mean.values.push(row.sweeps_mean);
-        sweeps_max.values.push(row.sweeps_max);
-        unconverged_steps.values.push(row.unconverged_steps);
+        frame.push(row.frame);
+        // The bits of the u64 (the column's logical type says unsigned).
+        step.push(row.step as i64);
+        t.push(row.t);
+        phase.push(row.phase.as_str().into());
+        kinetic_energy.push(row.kinetic_energy);
+        active_contacts.push(u32_bits(row.active_contacts));
+        candidate_contacts.push(u32_bits(row.candidate_contacts));
+        sweeps_mean.push(row.sweeps_mean);
+        sweeps_max.push(u32_bits(row.sweeps_max));
+        unconverged_steps.push(u32_bits(row.unconverged_steps));
         let values = [
             row.max_overlap_d,
             row.wall_torque,
@@ -250,7 +248,7 @@ impl ParquetSink {
             row.surface_angle_deg,
         ];
         for (col, v) in tail.iter_mut().zip(values) {
-            col.values.push(v);
+            col.push(v);
         }
         self.end_frame()
     }
@@ -268,11 +266,12 @@ impl ParquetSink {
 
     fn finish_inner(&mut self) -> Result<u64> {
         self.write_buffered()?;
+        self.close_row_group()?;
         let writer = self
             .writer
             .take()
             .expect("sink is open until finish or abort");
-        // into_inner closes the last row group and writes the footer.
+        // into_inner writes the footer.
         let file = writer.into_inner().map_err(|e| self.parquet_err(e))?;
         let io = |source| Error::Io {
             path: self.tmp_path.clone(),
@@ -301,33 +300,34 @@ impl ParquetSink {
             self.write_buffered()?;
         }
         if group_done {
-            let writer = self.writer.as_mut().expect("sink is open");
-            let flushed = writer.flush();
-            flushed.map_err(|e| self.parquet_err(e))?;
+            self.close_row_group()?;
             self.frames_in_group = 0;
         }
         Ok(())
     }
 
-    /// Hands the buffered rows to the encoder as one record batch and takes the buffers back.
+    /// Hands the buffered rows to the column encoders of the open row group (opening it if
+    /// needed); the buffers keep their allocations for the next batch.
     fn write_buffered(&mut self) -> Result<()> {
-        let rows = self.buffers.rows();
-        if rows == 0 {
+        if self.buffers.rows() == 0 {
             return Ok(());
         }
-        self.batch_capacity = self.batch_capacity.max(rows);
-        let arrays = self.buffers.lend();
-        let batch =
-            RecordBatch::try_new(self.schema.clone(), arrays).map_err(|source| Error::Arrow {
-                path: self.tmp_path.clone(),
-                source,
-            })?;
+        let writer = self.writer.as_ref().expect("sink is open");
+        let row_group = self
+            .row_group
+            .get_or_insert_with(|| OpenRowGroup::new(writer.schema_descr(), writer.properties()));
+        let encoded = self.buffers.encode_into(&mut row_group.writers);
+        encoded.map_err(|e| self.parquet_err(e))
+    }
+
+    /// Writes the open row group, if it has rows, to the file.
+    fn close_row_group(&mut self) -> Result<()> {
+        let Some(row_group) = self.row_group.take() else {
+            return Ok(());
+        };
         let writer = self.writer.as_mut().expect("sink is open");
-        let written = writer.write(&batch);
-        written.map_err(|e| self.parquet_err(e))?;
-        let (_, arrays, _) = batch.into_parts();
-        self.lost_allocations += self.buffers.reclaim(arrays, self.batch_capacity);
-        Ok(())
+        let written = row_group.write_to(writer);
+        written.map_err(|e| self.parquet_err(e))
     }
 
     fn expect_table(&self, table: Table, call: &str) -> Result<()> {

@@ -3,8 +3,7 @@
 
 use std::fs;
 
-use arrow_array::cast::AsArray;
-use arrow_array::types::{Float32Type, Int32Type, UInt16Type, UInt32Type, UInt64Type, UInt8Type};
+use parquet::data_type::{ByteArrayType, FloatType, Int32Type, Int64Type};
 
 use super::atomic::tmp_path_for;
 use super::buffers::Buffers;
@@ -32,21 +31,20 @@ fn grains_round_trip() {
         vec!["grains/rpm=6/run=0/part-0.parquet".to_string()]
     );
 
-    let (batches, kv, row_groups, schema) = read_all(&path);
-    assert_eq!(kv, META);
-    assert_schema(&schema, Table::Grains);
+    let back = ReadBack::open(&path);
+    assert_eq!(back.kv, META);
+    back.assert_schema(Table::Grains);
     // 5 frames at 2 per row group: 2 + 2 + 1.
-    assert_eq!(row_groups, 3);
-    let rows: usize = batches.iter().map(|b| b.num_rows()).sum();
-    assert_eq!(rows, 5 * 300);
+    assert_eq!(back.row_groups, 3);
+    assert_eq!(back.rows(), 5 * 300);
 
-    let frame = prims::<UInt32Type>(&batches, "frame");
-    let grain = prims::<UInt32Type>(&batches, "grain");
-    let t = f64s(&batches, "t");
-    let radius = prims::<Float32Type>(&batches, "radius");
-    let n_contacts = prims::<UInt16Type>(&batches, "n_contacts");
+    let frame = back.u32s("frame");
+    let grain = back.u32s("grain");
+    let t = back.f64s("t");
+    let radius = back.column::<FloatType>("radius");
+    let n_contacts = back.u32s("n_contacts");
     let cols = ["x", "y", "vx", "vy", "omega", "sxx", "sxy", "syx", "syy"];
-    let reals: Vec<Vec<f64>> = cols.iter().map(|c| f64s(&batches, c)).collect();
+    let reals: Vec<Vec<f64>> = cols.iter().map(|c| back.f64s(c)).collect();
     for (k, f) in frames.iter().enumerate() {
         let src = [
             &f.x, &f.y, &f.vx, &f.vy, &f.omega, &f.s[0], &f.s[1], &f.s[2], &f.s[3],
@@ -57,7 +55,7 @@ fn grains_round_trip() {
             assert_eq!(grain[row], g as u32);
             assert_eq!(t[row], 0.1 * k as f64);
             assert_eq!(radius[row], f.radius[g] as f32);
-            assert_eq!(n_contacts[row], f.n_contacts[g]);
+            assert_eq!(n_contacts[row], u32::from(f.n_contacts[g]));
             for (c, s) in reals.iter().zip(src) {
                 // Bit-exact: the format stores f64 losslessly.
                 assert_eq!(c[row].to_bits(), s[g].to_bits());
@@ -78,16 +76,16 @@ fn contacts_round_trip() {
         sink.write_contacts(k as u32, &c.cols()).unwrap();
     }
     sink.finish().unwrap();
-    let (batches, kv, row_groups, schema) = read_all(&path);
-    assert_eq!(kv, META);
-    assert_schema(&schema, Table::Contacts);
-    assert_eq!(row_groups, 1);
-    let frame = prims::<UInt32Type>(&batches, "frame");
-    let i = prims::<Int32Type>(&batches, "i");
-    let j = prims::<Int32Type>(&batches, "j");
-    let status = prims::<UInt8Type>(&batches, "status");
+    let back = ReadBack::open(&path);
+    assert_eq!(back.kv, META);
+    back.assert_schema(Table::Contacts);
+    assert_eq!(back.row_groups, 1);
+    let frame = back.u32s("frame");
+    let i = back.column::<Int32Type>("i");
+    let j = back.column::<Int32Type>("j");
+    let status = back.u32s("status");
     let names = ["cx", "cy", "nx", "ny", "gap", "rn", "rt"];
-    let reals: Vec<Vec<f64>> = names.iter().map(|c| f64s(&batches, c)).collect();
+    let reals: Vec<Vec<f64>> = names.iter().map(|c| back.f64s(c)).collect();
     assert_eq!(frame.len(), 500 + 510 + 520);
     let mut row = 0;
     for (k, c) in frames.iter().enumerate() {
@@ -95,7 +93,7 @@ fn contacts_round_trip() {
             assert_eq!(frame[row], k as u32);
             assert_eq!(i[row], c.i[m]);
             assert_eq!(j[row], c.j[m]);
-            assert_eq!(status[row], c.status[m]);
+            assert_eq!(status[row], u32::from(c.status[m]));
             for (got, src) in reals.iter().zip(&c.reals) {
                 assert_eq!(got[row].to_bits(), src[m].to_bits());
             }
@@ -115,25 +113,25 @@ fn stats_round_trip() {
         sink.write_stats(r).unwrap();
     }
     sink.finish().unwrap();
-    let (batches, kv, row_groups, schema) = read_all(&path);
-    assert_eq!(kv, META);
-    assert_schema(&schema, Table::Stats);
-    assert_eq!(row_groups, 3);
-    let phase: Vec<String> = concat(&batches, "phase")
+    let back = ReadBack::open(&path);
+    assert_eq!(back.kv, META);
+    back.assert_schema(Table::Stats);
+    assert_eq!(back.row_groups, 3);
+    let phase: Vec<String> = back
+        .column::<ByteArrayType>("phase")
         .iter()
-        .flat_map(|a| {
-            a.as_string::<i32>()
-                .iter()
-                .map(|s| s.unwrap().to_string())
-                .collect::<Vec<_>>()
-        })
+        .map(|s| s.as_utf8().unwrap().to_string())
         .collect();
-    let frame = prims::<Int32Type>(&batches, "frame");
-    let step = prims::<UInt64Type>(&batches, "step");
-    let u32col = |c| prims::<UInt32Type>(&batches, c);
+    let frame = back.column::<Int32Type>("frame");
+    let step: Vec<u64> = back
+        .column::<Int64Type>("step")
+        .into_iter()
+        .map(|s| s as u64)
+        .collect();
+    let u32col = |c| back.u32s(c);
     let (active, candidate) = (u32col("active_contacts"), u32col("candidate_contacts"));
     let (sweeps_max, unconverged) = (u32col("sweeps_max"), u32col("unconverged_steps"));
-    let f = |c| f64s(&batches, c);
+    let f = |c| back.f64s(c);
     let (t, ke, sm) = (f("t"), f("kinetic_energy"), f("sweeps_mean"));
     let (ov, tq, pw, ang) = (
         f("max_overlap_d"),
@@ -173,10 +171,10 @@ fn empty_file_is_valid() {
         .unwrap()
         .finish()
         .unwrap();
-    let (batches, kv, row_groups, schema) = read_all(&path);
-    assert_eq!((batches.len(), row_groups), (0, 0));
-    assert_eq!(kv, META);
-    assert_schema(&schema, Table::Contacts);
+    let back = ReadBack::open(&path);
+    assert_eq!((back.rows(), back.row_groups), (0, 0));
+    assert_eq!(back.kv, META);
+    back.assert_schema(Table::Contacts);
 }
 
 #[test]
@@ -229,19 +227,14 @@ fn buffers_are_reused_once_warm() {
     let Buffers::Grains { reals, .. } = &sink.buffers else {
         unreachable!()
     };
-    let before = reals[0].values.as_ptr();
+    let before = reals[0].as_ptr();
     for k in 10..20 {
         sink.write_grains(k, 0.0, &f.cols()).unwrap();
     }
     let Buffers::Grains { reals, .. } = &sink.buffers else {
         unreachable!()
     };
-    assert_eq!(
-        reals[0].values.as_ptr(),
-        before,
-        "column buffer reallocated"
-    );
-    assert_eq!(sink.lost_allocations, 0);
+    assert_eq!(reals[0].as_ptr(), before, "column buffer reallocated");
     sink.finish().unwrap();
 }
 
