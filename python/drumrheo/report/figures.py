@@ -1,4 +1,4 @@
-"""Figures 1–7 of docs/physics.md §5 (matplotlib, Agg).
+"""Figures 1–8 of docs/physics.md §5 (matplotlib, Agg).
 
 Every figure function takes the analysis results and returns a Figure (never shows it); speeds
 are colour-coded the same way everywhere; the strain-rate convention is written on every axis
@@ -289,6 +289,84 @@ def figure_7(r: Results) -> Figure:
     return fig
 
 
+def _r2_text(v: float | None) -> str:
+    return "–" if v is None else f"{v:.2f}"
+
+
+def figure_8(r: Results) -> Figure:
+    """The nonlocal test at x = 0 (fits.json ``nonlocal``): per speed, the measured fluidity
+    g = |γ̇ᵈ|/μ and velocity u_x against depth with local μ(I) and the nonlocal model."""
+    n = len(r.speeds)
+    fig, axes = plt.subplots(2, n, figsize=(4.6 * n + 1.0, 8.5), sharey=True, squeeze=False)
+    for col, rpm in enumerate(r.speeds):
+        fit = r.fits.get(rpm_label(rpm), {})
+        nl = fit.get("nonlocal") or {}
+        prof = nl.get("profile")
+        ax_g, ax_u = axes[0, col], axes[1, col]
+        c = _colour(r, rpm)
+        p = r.profiles.filter(pl.col("rpm") == rpm)
+        z_all = p["z_d"].to_numpy()
+        ux_all = p["ux"].to_numpy()
+        with np.errstate(divide="ignore", invalid="ignore"):
+            g_all = p["gdot_norm"].to_numpy() / p["mu"].to_numpy()
+        ax_g.semilogx(np.where(g_all > 0, g_all, np.nan), z_all, "o", ms=3.5, color=c,
+                      label="measured |γ̇ᵈ|/μ")
+        ax_u.semilogx(np.where(ux_all > 0, ux_all, np.nan), z_all, "o", ms=3.5, color=c,
+                      label="measured u_x")
+        a = (nl.get("A") or {}).get("value")
+        if prof and a is not None:
+            z = np.asarray(prof["z_d"], dtype=float)
+            arr = {k: np.asarray([np.nan if v is None else v for v in prof[k]], dtype=float)
+                   for k in ("g_local", "g_nonlocal", "ux_local", "ux_nonlocal")}
+            r2g, r2u = nl.get("r2_log_g", {}), nl.get("r2_log_u", {})
+            rest = arr["g_local"] <= 0
+            ax_g.semilogx(np.where(rest, np.nan, arr["g_local"]), z, "--", color="0.35",
+                          label="local μ(I): g_loc")
+            ax_g.semilogx(arr["g_nonlocal"], z, "-", color="C3", lw=1.8,
+                          label=f"nonlocal, A = {a:.2f}: R²(ln g) = "
+                                f"{_r2_text(r2g.get('nonlocal'))}")
+            ax_u.semilogx(arr["ux_local"], z, "--", color="0.35",
+                          label=f"local μ(I): R²(ln u) = {_r2_text(r2u.get('local'))}")
+            ax_u.semilogx(arr["ux_nonlocal"], z, "-", color="C3", lw=1.8,
+                          label=f"nonlocal: R²(ln u) = {_r2_text(r2u.get('nonlocal'))}")
+            lo = float(np.nanmin(np.where(g_all > 0, g_all, np.nan)))
+            if rest.any():
+                ax_g.plot(np.full(int(rest.sum()), lo / 3), z[rest], "<", ms=5, color="0.35",
+                          label=f"local μ(I): g = 0 (μ ≤ μ_s), "
+                                f"{100 * nl.get('local_rest_fraction', 0):.0f} % of creep")
+            z_lo, z_hi = nl["creep_z_d"]
+            for ax in (ax_g, ax_u):
+                ax.axhspan(z_lo - 0.5, z_hi + 0.5, color="0.92", zorder=0)
+        else:
+            ax_g.text(0.5, 0.5, f"no nonlocal fit:\n{nl.get('note', 'not in fits.json')}",
+                      transform=ax_g.transAxes, ha="center", va="center", fontsize=8, wrap=True)
+        for ax, where in ((ax_g, "upper left"), (ax_u, "lower right")):
+            for zz, name in ((fit.get("interface_z_d"), "z₀"), (fit.get("surface_z_d"), "z_s")):
+                if zz is not None:
+                    ax.axhline(zz, color="0.5", lw=0.8, ls=":")
+                    ax.annotate(name, (1.0, zz), xycoords=("axes fraction", "data"),
+                                xytext=(-3, 2), textcoords="offset points", ha="right",
+                                fontsize=8, color="0.4")
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=7.5, loc=where)
+        ci = (nl.get("A") or {}).get("ci") or [None, None]
+        ci_txt = f" [{ci[0]:.2f}, {ci[1]:.2f}]" if ci[0] is not None else ""
+        ax_g.set_title(f"{_speed_label(rpm)}: A = "
+                       f"{'–' if a is None else f'{a:.2f}'}{ci_txt}")
+        ax_g.set_xlabel("g = |γ̇ᵈ|/μ, 1/s (log)")
+        ax_u.set_xlabel("u_x at x = 0 (drum frame), m/s (log)")
+    for row in range(2):
+        axes[row, 0].set_ylabel("z / d")
+    fig.suptitle("Figure 8 — nonlocal test at x = 0 (Kamrin & Koval 2012): ξ_c² g″ = g − g_loc, "
+                 "ξ_c = A d/√|μ − μ_s|\n"
+                 "μ_s, b = (μ₂ − μ_s)/I₀ of the whole drum's μ(I) fit; g measured at the top "
+                 "cell, g′ = 0 at the bottom; grey: the creep cells fitted;\n"
+                 "model velocities integrated from the deepest creep cell "
+                 f"({CONVENTION_LABEL[r.convention]})", fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
 FIGURES = (
     ("fig1_velocity_profiles", figure_1),
     ("fig2_tensorial_friction", figure_2),
@@ -297,4 +375,5 @@ FIGURES = (
     ("fig5_mu_departure", figure_5),
     ("fig6_dtheta_deformation_maps", figure_6),
     ("fig7_transient_lagrangian", figure_7),
+    ("fig8_nonlocal_fluidity", figure_8),
 )

@@ -4,7 +4,9 @@
   friction |τ|/P of the valid cells by weighted least squares (weights: grain-centre samples),
   with μ_2 ≥ μ_s and I₀ > 0 (parametrised as μ_s, μ_2 − μ_s ≥ 0, ln I₀);
 - ν(I) = ν_max − a I over the dense range (ν ≥ ``nu_dense``);
-- the x = 0 profile fits of :mod:`drumrheo.rheology.profiles`.
+- the x = 0 profile fits of :mod:`drumrheo.rheology.profiles`;
+- the nonlocal fluidity fit of :mod:`drumrheo.rheology.fluidity` on the x = 0 profile, with the
+  μ(I) law of the same resample.
 
 Confidence intervals: the runs are independent realisations, so the bootstrap resamples *runs*
 with replacement (multinomial multiplicities), recomputes the fields from the summed cell sums
@@ -25,6 +27,7 @@ from drumrheo.data.paths import rpm_label
 from drumrheo.fields.grain_scale import GrainScaleFields
 from drumrheo.fields.sums import SpeedInfo
 from drumrheo.fields.tensors import RunStack, fields_of_speed, stack_runs
+from drumrheo.rheology.fluidity import nonlocal_fit
 from drumrheo.rheology.profiles import profile_fits
 
 #: Bootstrap resamples of the confidence intervals: the default of `drumrheo analyze` (and of
@@ -94,11 +97,13 @@ def _x0_profile(f: dict[str, np.ndarray], stack: RunStack) -> dict[str, Any]:
         return {}
     # the whole column, padding included, so that ν falls to 0 above the surface
     z = np.arange(stack.iz0, stack.iz0 + nz, dtype=float)
-    return {"z": z, "nu": f["nu"][col], "ux": f["ux"][col], "ux_lab": f["ux_lab"][col]}
+    return {"z": z, "nu": f["nu"][col], "ux": f["ux"][col], "ux_lab": f["ux_lab"][col],
+            "P": f["P"][col], "mu": f["mu"][col], "gdot_norm": f["gdot_norm"][col]}
 
 
-def _one_fit(f: dict[str, np.ndarray], stack: RunStack, cell: float, nu_min: float,
-             nu_dense: float, start: dict[str, Any] | None = None) -> dict[str, Any]:
+def _one_fit(f: dict[str, np.ndarray], stack: RunStack, info: SpeedInfo, cell: float,
+             nu_min: float, nu_dense: float, convention: str,
+             start: dict[str, Any] | None = None) -> dict[str, Any]:
     valid = (f["nu"] >= nu_min) & np.isfinite(f["mu"]) & np.isfinite(f["I"]) & (f["I"] > 0)
     w = f["n_samples"].astype(float)
     s_all = start["mu"] if start else None
@@ -113,9 +118,17 @@ def _one_fit(f: dict[str, np.ndarray], stack: RunStack, cell: float, nu_min: flo
         mu_x0 = fit_mu_of_i(f["I"][col][v0], f["mu"][col][v0], w[col][v0], s_x0)
     prof = _x0_profile(f, stack)
     pf: dict[str, Any] = {}
+    nl: dict[str, Any] = {"A": None, "A_se": None, "note": "no x = 0 column"}
     if prof:
         pf = profile_fits(prof["z"] * cell, prof["nu"], prof["ux"], prof["ux_lab"])
-    return {"mu": mu_all, "mu_x0": mu_x0, "nu": nu_fit, "profile": pf}
+        d = info.mean_diameter
+        # the whole drum's law: the x = 0 column alone (~20 cells) can leave it degenerate
+        nl = nonlocal_fit(prof["z"] * cell, prof["mu"], prof["P"], prof["gdot_norm"], prof["ux"],
+                          mu_law=mu_all, density=info.density, d=d, cell=cell,
+                          z_s=pf["surface_z_d"], z0=pf["interface_z_d"],
+                          wall_z_d=-info.drum_radius / d, convention=convention,
+                          curves=start is None)
+    return {"mu": mu_all, "mu_x0": mu_x0, "nu": nu_fit, "profile": pf, "nonlocal": nl}
 
 
 def _ci(values: list[float]) -> list[float | None]:
@@ -146,7 +159,8 @@ def speed_fits(
     kw: dict[str, Any] = {"convention": convention, "nu_min": nu_min, "min_samples": min_samples}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", category=np.exceptions.RankWarning)
-        best = _one_fit(fields_of_speed(stack, info, cell, **kw), stack, cell, nu_min, nu_dense)
+        best = _one_fit(fields_of_speed(stack, info, cell, **kw), stack, info, cell, nu_min,
+                        nu_dense, convention)
         n_runs = len(stack.runs)
         rng = np.random.default_rng(seed)
         boots = []
@@ -154,7 +168,8 @@ def speed_fits(
             for _ in range(n_boot):
                 wts = rng.multinomial(n_runs, np.full(n_runs, 1.0 / n_runs)).astype(float)
                 fb = fields_of_speed(stack, info, cell, weights=wts, **kw)
-                boots.append(_one_fit(fb, stack, cell, nu_min, nu_dense, start=best))
+                boots.append(_one_fit(fb, stack, info, cell, nu_min, nu_dense, convention,
+                                      start=best))
         per_run = []
         for k in range(n_runs):
             wts = np.zeros(n_runs)
@@ -182,6 +197,9 @@ def speed_fits(
         return {"value": _num(value), "ci": _ci(boot(path, idx))}
 
     prof = best["profile"]
+    nonlocal_entry = dict(best["nonlocal"])
+    nonlocal_entry["A"] = {"value": nonlocal_entry["A"], "ci": _ci(boot(("nonlocal", "A"))),
+                           "se": nonlocal_entry.pop("A_se")}
     runs_xi = np.asarray(per_run, dtype=float)
     fin = runs_xi[np.isfinite(runs_xi)]
     return {
@@ -213,6 +231,7 @@ def speed_fits(
         "nu_fit": {
             name: param(("nu",), k, best["nu"][k]) for k, name in enumerate(("nu_max", "a"))
         },
+        "nonlocal": nonlocal_entry,
         "n_boot": len(boots),
     }
 
