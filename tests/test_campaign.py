@@ -234,7 +234,7 @@ def test_reproduce_tiny_campaign(tmp_path: Path, dask_cluster: dict[str, Any]) -
                        progress=False)
     assert report == tmp_path / "ds" / "results" / "report.html"
     html = report.read_text()
-    assert html.count('<img alt="fig') == 7  # figures 1-7
+    assert html.count('<img alt="fig') == 8  # figures 1-8
     timing = json.loads((report.parent / "reproduce.json").read_text())
     assert timing["computed"] == 4 and timing["total_s"] > 0
 
@@ -245,7 +245,7 @@ def test_reproduce_quick_preset(tmp_path: Path) -> None:
     out = tmp_path / "quick"
     assert main(["reproduce", "--preset", "quick", "--out", str(out), "--no-progress"]) == 0
     html = (out / "results" / "report.html").read_text()
-    assert html.count('<img alt="fig') == 7  # figures 1-7
+    assert html.count('<img alt="fig') == 8  # figures 1-8
 
 
 def test_local_cluster_listens_on_loopback_only() -> None:

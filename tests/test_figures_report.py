@@ -1,4 +1,4 @@
-"""Figures 1–6 and report.html from an analysis of a small synthetic drum."""
+"""Figures 1–8 and report.html from an analysis of a small synthetic drum."""
 
 from __future__ import annotations
 
@@ -44,6 +44,14 @@ def test_outputs_follow_design(results: Path) -> None:
         # write_flowing_drum: ξ = 1.5 d below a 6 d layer whose surface is at z = 0.5 d
         assert f["creep_length_d"] == pytest.approx(1.5, rel=0.02)
         assert f["flowing_layer_thickness_d"] == pytest.approx(6.5, abs=0.3)
+        # the nonlocal fit runs on the creep cells below z0 = −6 d down to the last cell above
+        # the drum wall (its μ is μ(I) + noise, ~μ_s in the creep: no test of the model itself)
+        nl = f["nonlocal"]
+        assert set(nl["A"]) == {"value", "ci", "se"} and nl["A"]["value"] > 0
+        assert nl["creep_z_d"][1] in (-7.0, -6.0) and nl["n_creep_cells"] >= 3
+        assert nl["domain_z_d"][1] == nl["creep_z_d"][1] + 1  # the cell at or above z0
+        assert set(nl["r2_log_u"]) == {"nonlocal", "local", "measured_rate"}
+        assert len(nl["profile"]["z_d"]) == len(nl["profile"]["g_nonlocal"])
 
 
 def test_figures_return_figures_and_pngs_at_150_dpi(results: Path) -> None:
@@ -62,7 +70,8 @@ def test_figures_return_figures_and_pngs_at_150_dpi(results: Path) -> None:
 
 def test_report_is_self_contained(results: Path) -> None:
     html = (results / "report.html").read_text()
-    assert html.count("data:image/png;base64,") == 8  # figures 1–7 and run health
+    assert html.count("data:image/png;base64,") == 9  # figures 1–8 and run health
+    assert "<h2>Nonlocal test" in html and "Kamrin" in html
     assert '<h2>Run health</h2>' in html and 'alt="run_health"' in html
     assert "src=\"http" not in html and "<script" not in html
     assert "μ_s" in html and "rpm 6" in html and "[campaign]" in html

@@ -74,6 +74,11 @@ def analyze(
     fits = rheology_fits(gsf, n_boot=n_boot)
     for key, entry in transient_test(gsf.fields, fits).items():
         fits.setdefault(key, {})["transient"] = entry
+    if say:
+        for key, entry in fits.items():
+            note = (entry.get("nonlocal") or {}).get("note")
+            if note:
+                say(f"rpm={key}: nonlocal fit: {note}")
     write_json(results / FITS_FILE, fits)
     config = config_path(ds.root)
     summary = {

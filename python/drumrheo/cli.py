@@ -78,7 +78,7 @@ def _build_parser() -> argparse.ArgumentParser:
     ana.add_argument("--no-lagrangian", action="store_true",
                      help="skip the Lagrangian pass (deformation_lagrangian, d2min are NaN)")
 
-    fig = sub.add_parser("figures", help="figures 1-7 and report.html from analysis results")
+    fig = sub.add_parser("figures", help="figures 1-8 and report.html from analysis results")
     fig.add_argument("results", type=Path)
     fig.add_argument("--dataset", type=Path, help="dataset of the run-health figure (default: "
                      "the one the results were computed from)")

@@ -1,4 +1,4 @@
-"""What the analysis hands to people: the results directory (`results`), figures 1–7
+"""What the analysis hands to people: the results directory (`results`), figures 1–8
 (`figures`), report.html (`html`), and `render_figures`, which writes the last two (`render`)."""
 
 from __future__ import annotations

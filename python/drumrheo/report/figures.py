@@ -297,7 +297,9 @@ def figure_8(r: Results) -> Figure:
     """The nonlocal test at x = 0 (fits.json ``nonlocal``): per speed, the measured fluidity
     g = |γ̇ᵈ|/μ and velocity u_x against depth with local μ(I) and the nonlocal model."""
     n = len(r.speeds)
-    fig, axes = plt.subplots(2, n, figsize=(4.6 * n + 1.0, 8.5), sharey=True, squeeze=False)
+    # wide enough for the three-line title even with one speed
+    fig, axes = plt.subplots(2, n, figsize=(max(10.0, 4.6 * n + 1.0), 8.5), sharey=True,
+                             squeeze=False)
     for col, rpm in enumerate(r.speeds):
         fit = r.fits.get(rpm_label(rpm), {})
         nl = fit.get("nonlocal") or {}
@@ -320,7 +322,8 @@ def figure_8(r: Results) -> Figure:
                    for k in ("g_local", "g_nonlocal", "ux_local", "ux_nonlocal")}
             r2g, r2u = nl.get("r2_log_g", {}), nl.get("r2_log_u", {})
             rest = arr["g_local"] <= 0
-            ax_g.semilogx(np.where(rest, np.nan, arr["g_local"]), z, "--", color="0.35",
+            # markers too: a lone cell above μ_s deep in the bed is a source of its own
+            ax_g.semilogx(np.where(rest, np.nan, arr["g_local"]), z, "--x", ms=4, color="0.35",
                           label="local μ(I): g_loc")
             ax_g.semilogx(arr["g_nonlocal"], z, "-", color="C3", lw=1.8,
                           label=f"nonlocal, A = {a:.2f}: R²(ln g) = "

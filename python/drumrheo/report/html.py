@@ -87,6 +87,56 @@ def transient_section(fits: dict[str, Any]) -> str:
             f"<table>{head}{''.join(rows)}</table>")
 
 
+def _r2(v: Any) -> str:
+    return "–" if v is None else f"{v:.2f}"
+
+
+def nonlocal_section(fits: dict[str, Any]) -> str:
+    """The nonlocal test (fits.json ``nonlocal``): what it asks, a table per speed."""
+    head = ("<tr><th>rpm</th><th>A [95% CI] ± s.e.</th><th>creep cells (z/d)</th>"
+            "<th>local μ(I) at rest</th><th>R²(ln g) nonlocal / local</th>"
+            "<th>R²(ln u) nonlocal / local / measured rate</th><th>A, solve from the surface"
+            "</th><th>note</th></tr>")
+    rows = []
+    for key, f in fits.items():
+        nl = f.get("nonlocal")
+        if not nl:
+            continue
+        a = nl.get("A") or {}
+        se = a.get("se")
+        cz = nl.get("creep_z_d")
+        g, u = nl.get("r2_log_g") or {}, nl.get("r2_log_u") or {}
+        rest = nl.get("local_rest_fraction")
+        rows.append("<tr>" + "".join(f"<td>{c}</td>" for c in (
+            html.escape(key),
+            _param(a) + ("" if se is None else f" ± {_fmt(se, 2)}"),
+            "–" if not cz else f"{cz[0]:g} … {cz[1]:g} ({nl.get('n_creep_cells')})",
+            "–" if rest is None else f"{100 * rest:.0f} %",
+            f"{_r2(g.get('nonlocal'))} / {_r2(g.get('local'))}",
+            f"{_r2(u.get('nonlocal'))} / {_r2(u.get('local'))} / {_r2(u.get('measured_rate'))}",
+            _fmt((nl.get("surface_top") or {}).get("A"), 3),
+            html.escape(nl.get("note") or ""),
+        )) + "</tr>")
+    if not rows:
+        return "<p>(no nonlocal test in fits.json)</p>"
+    return ("<p>Below the flowing layer the velocity decays exponentially (ξ in the fit table), "
+            "and there |τ|/P falls below μ_s: local μ(I) has those grains at rest. The nonlocal "
+            "granular fluidity model of Kamrin &amp; Koval (PRL 108, 178301, 2012) lets the "
+            "fluidity g = |γ̇ᵈ|/μ spread from the flowing layer into the bed, "
+            "ξ_c² g″ = g − g_loc with the cooperative length ξ_c = A d/√|μ − μ_s| and g_loc "
+            "the local law (μ_s and its small-I slope b = (μ₂ − μ_s)/I₀ from the μ(I) fit of the "
+            "whole drum). Along x = 0 it is solved on the measured μ(z), P(z) from the interface "
+            "z₀ (measured g there) down to the wall (no flux), and its single parameter A is "
+            "fitted to ln g over the creep cells (figure 8; Kamrin &amp; Koval found A ≈ 0.48 "
+            "for glass beads). R² is the fraction of the variance of ln g or ln u over the "
+            "creep cells that a model explains (negative: worse than the mean); local μ(I) "
+            "predicts g = 0, ln g undefined, wherever μ ≤ μ_s. The velocities are integrated "
+            "from the deepest creep cell assuming simple shear; the “measured rate” column "
+            "integrates the measured |γ̇ᵈ| the same way and shows how far that assumption "
+            "goes.</p>"
+            f"<table>{head}{''.join(rows)}</table>")
+
+
 def _embed(p: Path) -> str:
     data = base64.b64encode(p.read_bytes()).decode()
     return (f'<figure><img alt="{html.escape(p.stem)}" src="data:image/png;base64,{data}">'
@@ -127,6 +177,8 @@ Intervals are 95 % bootstrap intervals over runs.</p>
 {fit_table(r.fits)}
 <h2>Transient test: Eulerian and Lagrangian deformation</h2>
 {transient_section(r.fits)}
+<h2>Nonlocal test: granular fluidity in the creep layer</h2>
+{nonlocal_section(r.fits)}
 <h2>Figures</h2>
 {''.join(imgs)}
 <h2>Run health</h2>

@@ -1,4 +1,4 @@
-"""`drumrheo figures RESULTS`: figures 1–7 as PNG (150 dpi), the tables behind them as CSV, the
+"""`drumrheo figures RESULTS`: figures 1–8 as PNG (150 dpi), the tables behind them as CSV, the
 run-health figure from the dataset's stats table, and report.html, from what `drumrheo analyze`
 wrote."""
 

@@ -6,7 +6,7 @@ RESULTS/fields.parquet     one row per speed × cell, `drumrheo` metadata (Grain
 RESULTS/profiles.parquet   the x = 0 column of cells
 RESULTS/fits.json          one entry per speed (keys "6", "2.5", …)
 RESULTS/summary.json       dataset info, config, fields metadata, timings
-RESULTS/figures/*.png      figures 1–7, and the tables behind them (CSV)
+RESULTS/figures/*.png      figures 1–8, and the tables behind them (CSV)
 RESULTS/report.html        one self-contained file
 ```
 """

@@ -157,12 +157,19 @@ def creep_cells(col: Column, z0: float, creep_floor: float = 1e-3) -> np.ndarray
 
 
 def fit_a(col: Column, creep: np.ndarray, mu_s: float) -> tuple[float, float, bool]:
-    """(A, its standard error from the fit, whether A is at an end of ``A_RANGE``) minimising
-    Σ (ln g_model − ln g)² over the creep cells."""
+    """(A, its standard error, whether A is at an end of ``A_RANGE``) minimising
+    Σ (ln g_model − ln g)² over the creep cells.
+
+    The standard error is linearised: the scatter of ln g about the model, s² = Σ r²/(n − 1),
+    through the fit (s²/JᵀJ, J = ∂r/∂ln A) and through the measured top value the solve starts
+    from (one more cell with the same scatter, moving the optimum by −JᵀK/JᵀJ per unit of its
+    ln g, K = ∂r/∂ln g_top). Holding the top value fixed would make the error 3× too small on
+    the synthetic profile of tests/test_nonlocal.py; with it, it matches A's scatter."""
     target = np.log(col.g[creep])
 
-    def resid(log_a: float) -> np.ndarray:
-        g = solve_fluidity(col.z, col.mu, col.g_loc, mu_s, math.exp(log_a), float(col.g[0]))
+    def resid(log_a: float, log_top: float = 0.0) -> np.ndarray:
+        g = solve_fluidity(col.z, col.mu, col.g_loc, mu_s, math.exp(log_a),
+                           float(col.g[0]) * math.exp(log_top))
         # g ≥ 0 (M-matrix); a model at rest in a cell is an enormous, finite miss
         return np.log(np.maximum(g[creep], 1e-300)) - target
 
@@ -179,9 +186,13 @@ def fit_a(col: Column, creep: np.ndarray, mu_s: float) -> tuple[float, float, bo
     log_a = float(res.x) if res.fun <= costs[k] else float(grid[k])
     step = 1e-4
     jac = (resid(log_a + step) - resid(log_a - step)) / (2 * step)
+    top = (resid(log_a, step) - resid(log_a, -step)) / (2 * step)
     dof = len(creep) - 1
     jj = float(jac @ jac)
-    se_log = math.sqrt(cost(log_a) / dof / jj) if dof > 0 and jj > 0 else math.nan
+    se_log = math.nan
+    if dof > 0 and jj > 0:
+        s2 = cost(log_a) / dof
+        se_log = math.sqrt(s2 / jj + s2 * (float(jac @ top) / jj) ** 2)
     a = math.exp(log_a)
     at_bound = log_a - lo < 0.05 or hi - log_a < 0.05
     return a, a * se_log, at_bound

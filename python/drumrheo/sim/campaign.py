@@ -34,7 +34,7 @@ def reproduce(
     progress: bool = True,
     **simulate_options: Any,
 ) -> Path:
-    """Simulate the preset's campaign, analyze it, render figures 1–7; return report.html's path.
+    """Simulate the preset's campaign, analyze it, render figures 1–8; return report.html's path.
 
     ``preset`` names a shipped preset (``quick``, ``paper``); a TOML path or a config dict works
     too (then ``out`` is required). ``out`` defaults to ``drumrheo-<preset>``; the dataset goes
