@@ -13,6 +13,7 @@ from drumrheo.rheology.fluidity import (
     local_fluidity,
     nonlocal_fit,
     solve_fluidity,
+    solve_fluidity_many,
     velocity_profile,
 )
 
@@ -46,6 +47,18 @@ def test_zero_flux_bottom_and_infinite_length_at_mu_s() -> None:
     z = np.arange(0.0, -10.5, -1.0)
     g = solve_fluidity(z, np.full(z.size, MU_S), np.zeros(z.size), MU_S, 0.5, 3.0)
     np.testing.assert_allclose(g, 3.0, rtol=1e-12)
+
+
+def test_the_vectorised_solve_is_the_banded_one() -> None:
+    rng = np.random.default_rng(4)
+    z = np.arange(0.0, -25.5, -1.0)
+    mu = MU_S + 0.1 * rng.standard_normal(z.size)
+    g_loc = local_fluidity(mu, np.full(z.size, 500.0), MU_S, 15.0, RHO, D)
+    a = np.array([0.05, 0.5, 5.0])
+    many = solve_fluidity_many(z, mu, g_loc, MU_S, a, 7.0)
+    for k, ak in enumerate(a):
+        np.testing.assert_allclose(many[k], solve_fluidity(z, mu, g_loc, MU_S, ak, 7.0),
+                                   rtol=1e-12, atol=1e-14)
 
 
 def _synthetic(a: float, noise: float, seed: int) -> dict[str, np.ndarray]:

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import linalg, optimize
+from scipy import linalg
 
 from drumrheo.fields.tensors import CONVENTION_FACTOR
 
@@ -39,8 +39,8 @@ MIN_CREEP_CELLS = 3
 #: The search range of A. Published values are 0.4–0.9 (Kamrin & Koval 2012; Henann & Kamrin,
 #: PNAS 110, 6730, 2013); a fit at either end is flagged (``A_at_bound``).
 A_RANGE = (1e-2, 20.0)
-#: Grid of ln A scanned before the local refinement: ln g is not convex in A far from the
-#: optimum (g → 0 as A → 0 below μ_s), so a scan finds the basin first.
+#: Grid of ln A scanned before the zoom: the cost is not convex in A far from the optimum
+#: (g → 0 as A → 0 below μ_s), so a scan finds the basin first.
 N_SCAN = 61
 
 
@@ -86,6 +86,36 @@ def solve_fluidity(z: np.ndarray, mu: np.ndarray, g_loc: np.ndarray, mu_s: float
     # Dirichlet at the top
     ab[1, 0], ab[0, 1], rhs[0] = 1.0, 0.0, g_top
     return np.asarray(linalg.solve_banded((1, 1), ab, rhs))
+
+
+def solve_fluidity_many(z: np.ndarray, mu: np.ndarray, g_loc: np.ndarray, mu_s: float,
+                        a: np.ndarray, g_top: float) -> np.ndarray:
+    """`solve_fluidity` for every value of ``a`` at once, ``[len(a), len(z)]``: the Thomas
+    algorithm vectorised over ``a`` (the scan of `fit_a`; no pivoting is needed, the matrix is
+    diagonally dominant)."""
+    a = np.asarray(a, dtype=float)[:, None]
+    n = len(z)
+    h2 = float(z[0] - z[1]) ** 2
+    s = np.abs(np.asarray(mu, dtype=float) - mu_s)[None, :] / (a * a)
+    diag = -2.0 / h2 - s
+    rhs = -s * np.asarray(g_loc, dtype=float)[None, :]
+    diag[:, 0], rhs[:, 0] = 1.0, g_top
+    up = np.full(n, 1.0 / h2)
+    up[0] = 0.0  # Dirichlet row
+    lo = np.full(n, 1.0 / h2)
+    lo[n - 1] = 2.0 / h2  # zero flux: ghost cell g_n = g_{n-2}
+    cp = np.empty_like(diag)
+    dp = np.empty_like(diag)
+    cp[:, 0], dp[:, 0] = up[0] / diag[:, 0], rhs[:, 0] / diag[:, 0]
+    for k in range(1, n):
+        m = diag[:, k] - lo[k] * cp[:, k - 1]
+        cp[:, k] = up[k] / m if k < n - 1 else 0.0
+        dp[:, k] = (rhs[:, k] - lo[k] * dp[:, k - 1]) / m
+    g = np.empty_like(diag)
+    g[:, -1] = dp[:, -1]
+    for k in range(n - 2, -1, -1):
+        g[:, k] = dp[:, k] - cp[:, k] * g[:, k + 1]
+    return g
 
 
 def velocity_profile(z: np.ndarray, g: np.ndarray, mu: np.ndarray, d: float, factor: float,
@@ -176,14 +206,26 @@ def fit_a(col: Column, creep: np.ndarray, mu_s: float) -> tuple[float, float, bo
     def cost(log_a: float) -> float:
         return float(np.sum(resid(log_a) ** 2))
 
+    def costs(log_a: np.ndarray) -> np.ndarray:
+        g = solve_fluidity_many(col.z, col.mu, col.g_loc, mu_s, np.exp(log_a), float(col.g[0]))
+        return np.sum((np.log(np.maximum(g[:, creep], 1e-300)) - target) ** 2, axis=1)
+
     lo, hi = math.log(A_RANGE[0]), math.log(A_RANGE[1])
     grid = np.linspace(lo, hi, N_SCAN)
-    costs = np.array([cost(x) for x in grid])
-    k = int(np.argmin(costs))
-    left, right = grid[max(k - 1, 0)], grid[min(k + 1, N_SCAN - 1)]
-    res = optimize.minimize_scalar(cost, bounds=(left, right), method="bounded",
-                                   options={"xatol": 1e-8})
-    log_a = float(res.x) if res.fun <= costs[k] else float(grid[k])
+    c = costs(grid)
+    k = int(np.argmin(c))
+    # zoom on the best scan point: three grids of 21 points, each spanning its neighbours (the
+    # spacing falls 10× a round, to 10⁻⁴ in ln A), then the vertex of the parabola through the
+    # last three points
+    for _ in range(3):
+        grid = np.linspace(grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)], 21)
+        c = costs(grid)
+        k = int(np.argmin(c))
+    log_a = float(grid[k])
+    if 0 < k < len(grid) - 1:
+        curv = c[k - 1] - 2 * c[k] + c[k + 1]
+        if curv > 0:
+            log_a += 0.5 * (grid[1] - grid[0]) * float(c[k - 1] - c[k + 1]) / float(curv)
     step = 1e-4
     jac = (resid(log_a + step) - resid(log_a - step)) / (2 * step)
     top = (resid(log_a, step) - resid(log_a, -step)) / (2 * step)
