@@ -342,7 +342,8 @@ def figure_8(r: Results) -> Figure:
                 ax.axhspan(z_lo - 0.5, z_hi + 0.5, color="0.92", zorder=0)
         else:
             ax_g.text(0.5, 0.5, f"no nonlocal fit:\n{nl.get('note', 'not in fits.json')}",
-                      transform=ax_g.transAxes, ha="center", va="center", fontsize=8, wrap=True)
+                      transform=ax_g.transAxes, ha="center", va="center", fontsize=8, wrap=True,
+                      bbox={"fc": "white", "ec": "0.7"})
         for ax, where in ((ax_g, "upper left"), (ax_u, "lower right")):
             for zz, name in ((fit.get("interface_z_d"), "z₀"), (fit.get("surface_z_d"), "z_s")):
                 if zz is not None:
