@@ -1,6 +1,7 @@
 """Tests of the rheology on the fields: the x = 0 profiles (`profiles`), the μ(I), ν(I) fits
-with bootstrap confidence intervals over runs (`fits`) and the transient test against the
-Eulerian and Lagrangian deformation (`transient`)."""
+with bootstrap confidence intervals over runs (`fits`), the transient test against the
+Eulerian and Lagrangian deformation (`transient`) and the nonlocal test, Kamrin–Koval granular
+fluidity in the creep layer (`fluidity`: not `nonlocal`, a Python keyword)."""
 
 from __future__ import annotations
 
