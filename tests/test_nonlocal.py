@@ -86,6 +86,9 @@ def _fit(prof: dict[str, np.ndarray], **kw: float) -> dict[str, object]:
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_a_known_a_is_recovered(seed: int) -> None:
     exact = _fit(_synthetic(0.5, 0.0, seed))
+    # fits.json takes Python numbers only (json.dumps refuses numpy's bool)
+    assert all(type(exact[k]) is t for k, t in (("A", float), ("A_se", float),
+                                               ("A_at_bound", bool), ("b", float)))
     assert exact["A"] == pytest.approx(0.5, rel=1e-5)
     assert exact["r2_log_g"]["nonlocal"] == pytest.approx(1.0, abs=1e-8)  # type: ignore[index]
     noisy = _fit(_synthetic(0.5, 0.03, seed))

@@ -225,7 +225,7 @@ def fit_a(col: Column, creep: np.ndarray, mu_s: float) -> tuple[float, float, bo
     if 0 < k < len(grid) - 1:
         curv = c[k - 1] - 2 * c[k] + c[k + 1]
         if curv > 0:
-            log_a += 0.5 * (grid[1] - grid[0]) * float(c[k - 1] - c[k + 1]) / float(curv)
+            log_a += 0.5 * float(grid[1] - grid[0]) * float(c[k - 1] - c[k + 1]) / float(curv)
     step = 1e-4
     jac = (resid(log_a + step) - resid(log_a - step)) / (2 * step)
     top = (resid(log_a, step) - resid(log_a, -step)) / (2 * step)
@@ -236,7 +236,7 @@ def fit_a(col: Column, creep: np.ndarray, mu_s: float) -> tuple[float, float, bo
         s2 = cost(log_a) / dof
         se_log = math.sqrt(s2 / jj + s2 * (float(jac @ top) / jj) ** 2)
     a = math.exp(log_a)
-    at_bound = log_a - lo < 0.05 or hi - log_a < 0.05
+    at_bound = bool(log_a - lo < 0.05 or hi - log_a < 0.05)
     return a, a * se_log, at_bound
 
 
