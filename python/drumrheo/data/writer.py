@@ -189,8 +189,25 @@ class RunWriter:
         return run_dir(self.root, table, self.rpm, self.run) / part_name(k)
 
     def has_part(self, table: str, k: int) -> bool:
-        """Whether part k of ``table`` is already in place (an import resumes after it)."""
-        return self.part_path(table, k).is_file()
+        """Whether part k of ``table`` is already in place (an import resumes after it). A part
+        whose metadata differs from this run's (another source, other units) is refused rather
+        than mixed into the run."""
+        path = self.part_path(table, k)
+        if not path.is_file():
+            return False
+        try:
+            kv = pq.read_schema(path).metadata or {}
+            theirs = json.loads(kv.get(METADATA_KEY.encode(), b"null"))
+        except (OSError, ValueError, pa.ArrowException):
+            theirs = None
+        mine = json.loads(json.dumps(self.meta))
+        if theirs != mine:
+            keys = sorted(k for k in {*(theirs or {}), *mine}
+                          if (theirs or {}).get(k) != mine.get(k))
+            raise DatasetError(
+                f"{path}: left by another import (metadata differ in {', '.join(keys[:4])}); "
+                "delete it (or the run's directory) to import this source, or use another run")
+        return True
 
     def write_part(self, table: str, k: int, data: pa.Table) -> Path:
         """Part k of ``table``, with the run's metadata, via a .tmp name and a rename."""
@@ -225,6 +242,36 @@ class RunWriter:
         path = manifest_path(self.root, self.rpm, self.run)
         write_atomic(path, json.dumps(manifest, indent=1) + "\n")
         return path
+
+
+class FrameParts:
+    """Frames of an import gathered into the grains parts of ``frames_per_part`` frames each.
+    Parts already in place (an interrupted import) are kept and their frames skipped: ask
+    `wanted` before building a frame's rows."""
+
+    def __init__(self, writer: RunWriter, n_frames: int, frames_per_part: int,
+                 drum_radius: float | None):
+        if int(frames_per_part) < 1:
+            raise ConfigError(f"frames_per_part = {frames_per_part}: allowed an integer >= 1")
+        self.writer, self.n_frames = writer, int(n_frames)
+        self.per_part, self.drum_radius = int(frames_per_part), drum_radius
+        self.buffer: list[dict[str, np.ndarray]] = []
+        self.present: dict[int, bool] = {}
+
+    def wanted(self, k: int) -> bool:
+        part = k // self.per_part
+        if part not in self.present:
+            self.present[part] = self.writer.has_part("grains", part)
+        return not self.present[part]
+
+    def add(self, k: int, rows: dict[str, np.ndarray]) -> None:
+        """Frame k's rows (frames come in order, k = 0 … n_frames − 1, the unwanted left out)."""
+        self.buffer.append(rows)
+        if (k + 1) % self.per_part == 0 or k + 1 == self.n_frames:
+            data = {c: np.concatenate([b[c] for b in self.buffer]) for c in self.buffer[0]}
+            self.writer.write_part("grains", k // self.per_part,
+                                   to_table(data, drum_radius=self.drum_radius))
+            self.buffer.clear()
 
 
 def write_grains(

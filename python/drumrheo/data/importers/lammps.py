@@ -39,7 +39,8 @@ from typing import Any
 import numpy as np
 
 from drumrheo.data.importers.dump import DumpFrame, count_frames, read_frames
-from drumrheo.data.writer import FRAMES_PER_PART, RunWriter, run_metadata, to_table
+from drumrheo.data.importers.moment import add_moment, add_pair_moment
+from drumrheo.data.writer import FRAMES_PER_PART, FrameParts, RunWriter, run_metadata
 from drumrheo.errors import DatasetError
 
 PAIR_COLUMNS = ("i", "j", "dist", "fx", "fy", "ftx", "fty")
@@ -62,20 +63,8 @@ def _moment_from_pairs(g: dict[str, np.ndarray], rank: dict[int, int], pairs: Du
     except KeyError as err:
         raise DatasetError(f"{path}:{pairs.line}: atom id {err.args[0]} of the pairs dump is "
                            "not in the grains dump's frame") from None
-    n = len(g["x"])
-    s = np.zeros((n, 2, 2))
-    dx, dy = g["x"][j] - g["x"][i], g["y"][j] - g["y"][i]
-    dist = np.hypot(dx, dy)
-    live = (dist > 0) & ((fx != 0) | (fy != 0))
-    ex, ey = np.where(live, dx / np.where(dist > 0, dist, 1), 0), np.where(
-        live, dy / np.where(dist > 0, dist, 1), 0)
-    r = g["radius"]
-    for grain, sign, rad in ((i, 1.0, r[i]), (j, -1.0, r[j])):
-        lx, ly = sign * rad * ex, sign * rad * ey
-        f_x, f_y = sign * fx, sign * fy
-        for a, la in enumerate((lx, ly)):
-            for b, fb in enumerate((f_x, f_y)):
-                np.add.at(s[:, a, b], grain, np.where(live, la * fb, 0.0))
+    s = np.zeros((len(g["x"]), 2, 2))
+    add_pair_moment(s, g["x"], g["y"], g["radius"], i, j, fx, fy)
     return s
 
 
@@ -109,10 +98,7 @@ def _frame_rows(frame: DumpFrame, k: int, path: Path, pairs: DumpFrame | None,
         touching = (fx != 0) | (fy != 0)
         lx = np.where(touching, cx - centre[0] - g["x"], 0.0)
         ly = np.where(touching, cy - centre[1] - g["y"], 0.0)
-        s[:, 0, 0] += lx * fx
-        s[:, 0, 1] += lx * fy
-        s[:, 1, 0] += ly * fx
-        s[:, 1, 1] += ly * fy
+        add_moment(s, np.arange(n), lx, ly, fx, fy)
     rows = {"frame": np.full(n, k), "grain": np.arange(n), "radius": g["radius"],
             "x": g["x"], "y": g["y"], "vx": g["vx"], "vy": g["vy"],
             "sxx": s[:, 0, 0], "sxy": s[:, 0, 1], "syx": s[:, 1, 0], "syy": s[:, 1, 1]}
@@ -172,29 +158,18 @@ def import_lammps(
                                           "stress": list(stress or []) or None,
                                           "wall": list(wall or []) or None}})
     writer = RunWriter(root, meta)
+    parts = FrameParts(writer, n_frames, frames_per_part, drum_radius)
     pair_frames = read_frames(ppath) if ppath is not None else None
-    buffer: list[dict[str, np.ndarray]] = []
-
-    def flush(part: int) -> None:
-        if buffer and not writer.has_part("grains", part):
-            rows = {c: np.concatenate([b[c] for b in buffer]) for c in buffer[0]}
-            writer.write_part("grains", part, to_table(rows, drum_radius=drum_radius))
-        buffer.clear()
 
     def all_frames() -> Any:
         yield first
         yield from frames
 
     for k, frame in enumerate(all_frames()):
-        part = k // frames_per_part
         pf = next(pair_frames, None) if pair_frames is not None else None
         if pair_frames is not None and pf is None:
             raise DatasetError(f"{ppath}: ends before frame {k} (step {frame.step}) of "
                                f"{gpath.name}")
-        if writer.has_part("grains", part):
-            continue  # written by an earlier, interrupted import
-        buffer.append(_frame_rows(frame, k, gpath, pf, ppath, stress, wall, centre, dt))
-        if (k + 1) % frames_per_part == 0:
-            flush(part)
-    flush((n_frames - 1) // frames_per_part)
+        if parts.wanted(k):
+            parts.add(k, _frame_rows(frame, k, gpath, pf, ppath, stress, wall, centre, dt))
     return writer.finish({"source": meta["source"], "n_grains": len(first.columns["id"])})
