@@ -92,8 +92,11 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_tls(rep)
 
     imp = sub.add_parser("import", help="another code's output as one run of a dataset")
-    imp.add_argument("format", choices=["lammps"], help="lammps: LAMMPS/LIGGGHTS text dumps")
-    imp.add_argument("source", type=Path, help="the grains dump (dump custom, plain or .gz)")
+    imp.add_argument("format", choices=["lammps", "table"],
+                     help="lammps: LAMMPS/LIGGGHTS text dumps; table: CSV (plain or .gz), an "
+                     ".npz of (frames, grains) arrays or a directory of one .npz per frame")
+    imp.add_argument("source", type=Path, help="the grains dump (dump custom, plain or .gz), "
+                     "or the CSV / .npz / directory of .npz")
     imp.add_argument("dataset", type=Path, help="dataset directory to write into")
     imp.add_argument("--rpm", type=float, required=True, help="signed drum speed, rpm (CCW +)")
     imp.add_argument("--run", type=int, default=0, help="run index (default 0)")
@@ -101,13 +104,21 @@ def _build_parser() -> argparse.ArgumentParser:
     imp.add_argument("--density", type=float, required=True, help="grain density, kg/m^3")
     imp.add_argument("--mean-diameter", type=float, help="m (default: from the first frame)")
     imp.add_argument("--gravity", type=float, default=9.81, help="m/s^2, along -y")
-    imp.add_argument("--dt", type=float, help="time step, s (gives the t column)")
+    imp.add_argument("--dt", type=float, help="time step, s: t = step (lammps) or the frame "
+                     "value (table) times DT, when the source has no t")
+    imp.add_argument("--centre", help="X,Y: the drum axis in the source's coordinates, m "
+                     "(default 0,0)")
     imp.add_argument("--pairs", type=Path, help="dump local of property/local patom1 patom2 "
                      "+ pair/local dist fx fy [p1 p2]")
     imp.add_argument("--stress", help="per-atom stress columns xx,yy,xy (e.g. "
                      "c_stress[1],c_stress[2],c_stress[4])")
     imp.add_argument("--wall", help="wall-contact columns fx,fy,cx,cy (e.g. "
                      "f_wall[2],f_wall[3],f_wall[5],f_wall[6])")
+    imp.add_argument("--columns", help="table: FIELD=NAME,... where the source names a field "
+                     "otherwise (fields frame id t radius x y vx vy omega sxx sxy syx syy)")
+    imp.add_argument("--contacts", type=Path, help="table: contact list (CSV or .npz) of frame "
+                     "i j fx fy [cx cy] to rebuild the contact moment from")
+    imp.add_argument("--contact-columns", help="table: FIELD=NAME,... for the contact list")
 
     exp = sub.add_parser("export", help="runs' grains for ParaView (.pvd of .vtu) or OVITO "
                          "(extended XYZ)")
@@ -205,24 +216,7 @@ def _run(args: argparse.Namespace) -> int:
         print(f"report: {report}")
         return 0
     if args.command == "import":
-        from drumrheo.data.importers.lammps import import_lammps
-
-        def names(text: str | None, flag: str, n: int) -> list[str] | None:
-            if text is None:
-                return None
-            parts = [p.strip() for p in text.split(",") if p.strip()]
-            if len(parts) != n:
-                raise ConfigError(f"{flag} = {text!r}: allowed {n} comma-separated column names")
-            return parts
-
-        manifest = import_lammps(
-            args.source, args.dataset, rpm=args.rpm, run=args.run,
-            drum_radius=args.drum_radius, density=args.density,
-            mean_diameter=args.mean_diameter, gravity=args.gravity, dt=args.dt,
-            pairs=args.pairs, stress=names(args.stress, "--stress", 3),
-            wall=names(args.wall, "--wall", 4))
-        print(f"imported into {manifest}")
-        return 0
+        return _import(args)
     if args.command == "export":
         if not (args.vtk or args.xyz):
             raise ConfigError("export: give --vtk, --xyz or both")
@@ -266,6 +260,62 @@ def _run(args: argparse.Namespace) -> int:
             print(format_info(info))
         return 0
     raise AssertionError(args.command)
+
+
+def _import(args: argparse.Namespace) -> int:
+    def names(text: str | None, flag: str, n: int) -> list[str] | None:
+        if text is None:
+            return None
+        parts = [p.strip() for p in text.split(",") if p.strip()]
+        if len(parts) != n:
+            raise ConfigError(f"{flag} = {text!r}: allowed {n} comma-separated column names")
+        return parts
+
+    def mapping(text: str | None, flag: str) -> dict[str, str]:
+        out = {}
+        for item in (text or "").split(","):
+            field, eq, name = (p.strip() for p in item.partition("="))
+            if not item.strip():
+                continue
+            if not (eq and field and name):
+                raise ConfigError(f"{flag} {item.strip()!r}: allowed FIELD=NAME[,FIELD=NAME…]")
+            out[field] = name
+        return out
+
+    centre = (0.0, 0.0)
+    if args.centre is not None:
+        try:
+            cx, cy = (float(v) for v in args.centre.split(","))
+        except ValueError:
+            raise ConfigError(f"--centre {args.centre!r}: allowed X,Y (two numbers, m)"
+                              ) from None
+        centre = (cx, cy)
+    only = {"lammps": ("--pairs", "--stress", "--wall"),
+            "table": ("--columns", "--contacts", "--contact-columns")}
+    other = "table" if args.format == "lammps" else "lammps"
+    for flag in only[other]:
+        if getattr(args, flag[2:].replace("-", "_")) is not None:
+            raise ConfigError(f"{flag}: an option of `import {other}`, not `import "
+                              f"{args.format}`")
+    common = {"rpm": args.rpm, "run": args.run, "drum_radius": args.drum_radius,
+              "density": args.density, "mean_diameter": args.mean_diameter,
+              "gravity": args.gravity, "dt": args.dt, "centre": centre}
+    if args.format == "lammps":
+        from drumrheo.data.importers.lammps import import_lammps
+
+        manifest = import_lammps(
+            args.source, args.dataset, pairs=args.pairs,
+            stress=names(args.stress, "--stress", 3), wall=names(args.wall, "--wall", 4),
+            **common)
+    else:
+        from drumrheo.data.importers.table import import_table
+
+        manifest = import_table(
+            args.source, args.dataset, columns=mapping(args.columns, "--columns"),
+            contacts=args.contacts,
+            contact_columns=mapping(args.contact_columns, "--contact-columns"), **common)
+    print(f"imported into {manifest}")
+    return 0
 
 
 def _raise_terminated(signum: int, frame: Any) -> None:
