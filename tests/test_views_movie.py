@@ -3,12 +3,13 @@ coloured grains inside; a gif has one image per recorded frame; bad arguments ar
 
 from __future__ import annotations
 
+import subprocess
 import sys
+import types
 from pathlib import Path
 
 import numpy as np
 import pytest
-from matplotlib import animation
 from PIL import Image
 
 from drumrheo.analysis import analyze
@@ -99,9 +100,6 @@ def test_bad_arguments_are_one_line_exit_2(dataset: Path, tmp_path: Path,
         assert main(["movie", str(dataset), *extra]) == 2, extra
         err = capsys.readouterr().err.strip()
         assert "\n" not in err and message in err, err
-    if not animation.FFMpegWriter.isAvailable():
-        with pytest.raises(ConfigError, match=r"\.mp4 needs ffmpeg on PATH"):
-            mv.make_movie(dataset, out=tmp_path / "m.mp4")
     with pytest.raises(DatasetError, match="no such dataset"):
         mv.make_movie(tmp_path / "nowhere")
 
@@ -112,8 +110,58 @@ def test_missing_view_library_says_how_to_install(monkeypatch: pytest.MonkeyPatc
         require("meshio", "drumrheo export --vtk")
 
 
-@pytest.mark.skipif(not animation.FFMpegWriter.isAvailable(), reason="no ffmpeg on PATH")
-def test_mp4_through_ffmpeg_is_the_default(dataset: Path) -> None:
-    path = mv.make_movie(dataset, frames=2)
+FFMPEG = mv.ffmpeg_exe()
+
+
+def test_blitted_frame_is_the_full_drawing(dataset: Path) -> None:
+    """What the movie writers get (the kept background, grains, wall and title drawn over it)
+    is, pixel for pixel, what a full redraw of the frame gives."""
+    view = mv.DrumView(dataset, 6.0, 0, color="pressure")
+    try:
+        view.start_blitting()
+        snap = list(view.snapshots(2))[1]
+        blitted = view.pixels(snap).copy()
+        view.fig.canvas.draw()
+        full = np.asarray(view.fig.canvas.buffer_rgba())[..., :3]  # type: ignore[attr-defined]
+    finally:
+        view.close()
+    assert blitted.std() > 10
+    np.testing.assert_array_equal(blitted, full)
+
+
+@pytest.mark.skipif(FFMPEG is None, reason="no ffmpeg (PATH or imageio-ffmpeg)")
+def test_mp4_through_ffmpeg_is_the_default(dataset: Path, tmp_path: Path) -> None:
+    assert FFMPEG is not None
+    path = mv.make_movie(dataset, frames=2, run=1)
     assert path.suffix == ".mp4" and path.parent == dataset / "views"
     assert path.read_bytes()[4:8] == b"ftyp"  # an MP4 (ISO base media) file
+    # its last image, decoded by ffmpeg, shows the drum and coloured grains (what the frame
+    # PNG test checks), so the piped pixels are laid out and ordered as ffmpeg was told
+    png = tmp_path / "last.png"
+    subprocess.run([FFMPEG, "-v", "error", "-sseof", "-0.1", "-i", str(path), "-frames:v", "1",
+                    str(png)], check=True, timeout=60)
+    _check_frame(dataset, png)
+
+
+def test_ffmpeg_is_looked_up_on_path_then_in_imageio(
+        dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(mv.shutil, "which", lambda name: None)
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # not installed
+    assert mv.ffmpeg_exe() is None
+    assert mv.movie_path(dataset, None, 6.0, 0, "speed").suffix == ".gif"
+    with pytest.raises(ConfigError, match=r"\.mp4 needs ffmpeg on PATH or `pip install "
+                                          r"imageio-ffmpeg`"):
+        mv.make_movie(dataset, out=tmp_path / "m.mp4")
+    shipped = types.SimpleNamespace(get_ffmpeg_exe=lambda: "/opt/imageio/ffmpeg")
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", shipped)
+    assert mv.ffmpeg_exe() == "/opt/imageio/ffmpeg"
+    assert mv.movie_path(dataset, None, 6.0, 0, "speed").suffix == ".mp4"
+
+
+def test_failing_ffmpeg_is_one_line_and_leaves_no_file(
+        dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(mv, "ffmpeg_exe", lambda: "/bin/false")
+    out = tmp_path / "m.mp4"
+    with pytest.raises(DrumrheoError, match=r"/bin/false failed \(exit 1\) writing .*m\.mp4"):
+        mv.make_movie(dataset, out=out, frames=2)
+    assert list(tmp_path.iterdir()) == []

@@ -11,13 +11,20 @@ circle of radius R; one colour per grain and frame:
   from the analysis results (``DIR/results`` by default); grey where the cell has none.
 
 The scales are fixed for the whole movie (one pass over the run's columns first), so colours
-compare across frames. mp4 through ffmpeg when it is on PATH, else a gif (Pillow, frames kept
+compare across frames. Every frame is blitted: the figure without the grains is drawn once, and
+each frame restores it and draws the grains, the wall and the title over it (a full redraw costs
+most of its time in the colour bar's text). mp4: the frames' pixels piped to ffmpeg (on PATH, else
+the binary of the imageio-ffmpeg package when it is installed); else a gif (Pillow, frames kept
 as 8-bit palettes until written).
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
+import shutil
+import subprocess
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +34,6 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import polars as pl
-from matplotlib import animation
 from matplotlib.collections import EllipseCollection
 from matplotlib.patches import Circle
 from PIL import Image
@@ -43,7 +49,7 @@ from drumrheo.data.snapshots import (
     one_run,
     run_files,
 )
-from drumrheo.errors import ConfigError, DatasetError
+from drumrheo.errors import ConfigError, DatasetError, DrumrheoError
 from drumrheo.report.views import run_stem, views_dir
 
 COLORS = ("speed", "pressure", "mu")
@@ -183,38 +189,31 @@ class DrumView:
         self.title.set_text(f"{run_label(self.rpm, self.run)}   frame {snap.frame}   "
                             f"t = {snap.t:.3f} s")
 
-    def freeze_background(self) -> None:
-        """Draw the static parts (the drum's inside, the colour bar) once and keep them as one
-        figure image under the grains: a redraw then costs the grains, wall and title only
-        (the colour bar's text is most of a full draw), whatever writer grabs the frames."""
-        self.grains.set_visible(False)
-        self.title.set_visible(False)
-        self.fig.canvas.draw()
-        background = np.asarray(self.fig.canvas.buffer_rgba()).copy()  # type: ignore[attr-defined]
-        for artist in (self.inside, self.bar_ax, self.ax.patch, self.fig.patch):
-            artist.set_visible(False)
-        self.fig.figimage(background, xo=0, yo=0, origin="upper", zorder=-1)
-        self.grains.set_visible(True)
-        self.title.set_visible(True)
-
     def start_blitting(self) -> None:
-        """Keep the drawn figure without grains and title; `pixels` draws them over it."""
-        self.grains.set_visible(False)
-        self.title.set_visible(False)
+        """Keep the drawn figure without grains, wall and title; `rgba` draws them over it
+        (the wall too: drawn twice, its antialiased edge would darken)."""
+        moving = (self.grains, self.wall, self.title)
+        for artist in moving:
+            artist.set_visible(False)
         self.fig.canvas.draw()
         self._background = self.fig.canvas.copy_from_bbox(self.fig.bbox)  # type: ignore[attr-defined]
-        self.grains.set_visible(True)
-        self.title.set_visible(True)
+        for artist in moving:
+            artist.set_visible(True)
 
-    def pixels(self, snap: Snapshot) -> np.ndarray:
-        """The RGB image (H × W × 3) of one frame, blitted: the kept background with this
-        frame's grains, wall and title drawn over it (what a full redraw gives, faster)."""
+    def rgba(self, snap: Snapshot) -> np.ndarray:
+        """The RGBA image (H × W × 4, the canvas's own buffer: valid until the next frame) of
+        one frame, blitted: the kept background with this frame's grains, wall and title drawn
+        over it (what a full redraw gives, pixel for pixel, faster)."""
         self.draw(snap)
         canvas = self.fig.canvas
         canvas.restore_region(self._background)  # type: ignore[attr-defined]
         for artist in (self.grains, self.wall, self.title):
             self.ax.draw_artist(artist)
-        return np.asarray(canvas.buffer_rgba())[..., :3]  # type: ignore[attr-defined]
+        return np.asarray(canvas.buffer_rgba())  # type: ignore[attr-defined]
+
+    def pixels(self, snap: Snapshot) -> np.ndarray:
+        """The RGB image (H × W × 3) of one frame, blitted (`rgba`)."""
+        return self.rgba(snap)[..., :3]
 
     def snapshots(self, frames: int | None = None) -> Any:
         cols = ["frame", "radius", "x", "y", "vx", "vy", "sxx", "syy"]
@@ -229,10 +228,23 @@ class DrumView:
         plt.close(self.fig)
 
 
+def ffmpeg_exe() -> str | None:
+    """ffmpeg on PATH, else the one the imageio-ffmpeg package ships when it is installed."""
+    exe = shutil.which(str(matplotlib.rcParams["animation.ffmpeg_path"]))
+    if exe is not None:
+        return exe
+    try:
+        import imageio_ffmpeg  # type: ignore[import-not-found,unused-ignore]
+
+        return str(imageio_ffmpeg.get_ffmpeg_exe())
+    except (ImportError, RuntimeError):
+        return None
+
+
 def movie_path(root: Path, out: str | Path | None, rpm: float, run: int, color: str) -> Path:
     """``--out``, or ``DIR/views/movie-rpm=<rpm>-run=<run>-<color>.mp4`` (``.gif`` without
     ffmpeg). An ``.mp4`` asked for without ffmpeg is a ConfigError."""
-    ffmpeg = animation.FFMpegWriter.isAvailable()
+    ffmpeg = ffmpeg_exe() is not None
     if out is None:
         suffix = "mp4" if ffmpeg else "gif"
         return views_dir(root, None) / f"movie-{run_stem(rpm, run)}-{color}.{suffix}"
@@ -241,7 +253,8 @@ def movie_path(root: Path, out: str | Path | None, rpm: float, run: int, color: 
     if suffix not in (".mp4", ".gif"):
         raise ConfigError(f"--out {path}: allowed suffixes .mp4, .gif")
     if suffix == ".mp4" and not ffmpeg:
-        raise ConfigError(f"--out {path}: .mp4 needs ffmpeg on PATH (allowed without it: .gif)")
+        raise ConfigError(f"--out {path}: .mp4 needs ffmpeg on PATH or `pip install "
+                          "imageio-ffmpeg` (allowed without them: .gif)")
     path.parent.mkdir(parents=True, exist_ok=True)
     return path
 
@@ -257,19 +270,58 @@ def make_movie(dataset: str | Path | Dataset, rpm: float | None = None, run: int
     try:
         path = movie_path(view.ds.root, out, view.rpm, view.run, color)
         if path.suffix.lower() == ".mp4":
-            writer = animation.FFMpegWriter(
-                fps=fps, codec="libx264",
-                extra_args=["-pix_fmt", "yuv420p", "-preset", "veryfast"])
-            view.freeze_background()
-            with writer.saving(view.fig, str(path), DPI):
-                for snap in view.snapshots(frames):
-                    view.draw(snap)
-                    writer.grab_frame()
+            exe = ffmpeg_exe()
+            assert exe is not None  # movie_path checked
+            _write_mp4(view, path, fps, frames, exe)
         else:
             _write_gif(view, path, fps, frames)
     finally:
         view.close()
     return path
+
+
+def _write_mp4(view: DrumView, path: Path, fps: int, frames: int | None, exe: str) -> None:
+    """H.264 through ffmpeg, fed the blitted frames as raw RGB on its standard input; written
+    to a .tmp name and renamed, so an interrupted movie leaves no playable-looking file."""
+    view.start_blitting()
+    height, width = np.asarray(view.fig.canvas.buffer_rgba()).shape[:2]  # type: ignore[attr-defined]
+    tmp = path.with_name(path.name + ".tmp")
+    cmd = [exe, "-nostdin", "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgba",
+           "-s", f"{width}x{height}", "-r", str(fps), "-i", "-",
+           # yuv420p needs even sides
+           "-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2", "-c:v", "libx264", "-preset", "veryfast",
+           "-pix_fmt", "yuv420p", "-f", "mp4", str(tmp)]
+    n = 0
+    with tempfile.TemporaryFile() as log:
+        proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=log)
+        assert proc.stdin is not None
+        try:
+            try:
+                for snap in view.snapshots(frames):
+                    n += 1
+                    proc.stdin.write(np.ascontiguousarray(view.rgba(snap)).data)
+            except BrokenPipeError:
+                pass  # ffmpeg stopped: its exit code and message say why
+            with contextlib.suppress(BrokenPipeError):
+                proc.stdin.close()
+            code = proc.wait()
+        finally:
+            with contextlib.suppress(OSError):
+                proc.stdin.close()
+            if proc.poll() is None:  # interrupted: no half-written movie
+                proc.kill()
+                proc.wait()
+                tmp.unlink(missing_ok=True)
+        log.seek(0)
+        said = log.read().decode(errors="replace").strip().splitlines()
+    if n == 0:
+        tmp.unlink(missing_ok=True)
+        raise DatasetError(f"{run_label(view.rpm, view.run)}: no frames to show")
+    if code != 0:
+        tmp.unlink(missing_ok=True)
+        raise DrumrheoError(f"{exe} failed (exit {code}) writing {path}: "
+                            f"{said[-1] if said else 'no message'}")
+    tmp.replace(path)
 
 
 def _write_gif(view: DrumView, path: Path, fps: int, frames: int | None) -> None:
