@@ -16,6 +16,7 @@ import pytest
 from drumrheo.analysis import analyze
 from drumrheo.cli import main
 from drumrheo.data.dataset import open_dataset
+from drumrheo.data.importers.dump import read_frames
 from drumrheo.data.importers.lammps import STRESS_COLUMNS, WALL_COLUMNS, import_lammps
 from drumrheo.errors import DatasetError
 
@@ -116,3 +117,38 @@ def test_rerun_lammps_and_import(tmp_path: Path) -> None:
     assert main(["analyze", str(tmp_path / "ds"), "--out", str(tmp_path / "res")]) == 0
     assert (tmp_path / "res" / "fits.json").is_file()
     assert len(list((tmp_path / "res" / "figures").glob("fig*.png"))) == 6
+
+
+def test_the_drum_wall_drives_the_bed() -> None:
+    """drum.in's wall turns with the drum (region … rotate v_theta, seen by fix wall/gran/region):
+    its friction on the grains points along the wall's motion (counter-clockwise) at most
+    contacts (89 % measured), and the bed is carried up on the rising (+x) side, its centroid
+    24° from the bottom (a wall at rest leaves a level bed: 0°)."""
+    along, angles = [], []
+    for frame in read_frames(DATA / "grains.dump.gz"):
+        c = frame.columns
+        x, y = c["x"], c["y"]
+        fx, fy = c["f_wall[2]"], c["f_wall[3]"]
+        touching = (fx != 0) | (fy != 0)
+        along.append((-y * fx + x * fy)[touching] > 0)
+        angles.append(np.degrees(np.arctan2(x.mean(), -y.mean())))
+    assert np.mean(np.concatenate(along)) > 0.8
+    assert 15.0 < np.mean(angles) < 35.0
+
+
+def test_rotating_region_gives_the_wall_its_speed() -> None:
+    """tests/data/lammps/wall.in: a disc held against the wall of the rotating region gets the
+    tangential force m γ_t Ω R of a wall moving at Ω R (to 0.1 %), zero at 0 rpm."""
+    lmp = os.environ.get("LMP") or shutil.which("lmp")
+    if lmp is None:
+        pytest.skip("no LAMMPS binary (set LMP)")
+    m, gamma_t, radius = 2700 * np.pi * 0.00165**2, 1900.0 / 2, 0.06
+    for rpm in (0.0, 15.0, 30.0):
+        out = subprocess.run([lmp, "-in", str(DATA / "wall.in"), "-var", "rpm", str(rpm),
+                              "-log", "none"], check=True, capture_output=True, text=True,
+                             timeout=60).stdout
+        rows = out[out.index("Step"):].splitlines()
+        step, fx, fy, _ = (float(v) for v in rows[2].split())
+        assert step == 1 and fy == pytest.approx(10.0, rel=1e-6)
+        omega = 2 * np.pi * rpm / 60
+        assert fx == pytest.approx(m * gamma_t * omega * radius, rel=1e-3, abs=1e-4)
