@@ -266,6 +266,10 @@ class NpzStack:
                       if s.shape == (self.n_grains,) and f not in ("frame", "t")}
 
     def frames(self) -> Iterator[Frame]:
+        with self.zf:
+            yield from self._frames()
+
+    def _frames(self) -> Iterator[Frame]:
         previous = None
         for k in range(self.n_frames):
             cols = dict(self.fixed)
@@ -361,9 +365,10 @@ class NpzList:
         return f"{self.path}: array '{self.columns.get(field, field)}' [{row}]"
 
     def blocks(self, fields: list[str]) -> Iterator[Block]:
-        for start in range(0, self.rows, NPZ_ROWS):
-            n = min(NPZ_ROWS, self.rows - start)
-            yield Block({f: _numeric(f, self.streams[f].read(n)) for f in fields}, start)
+        with self.zf:
+            for start in range(0, self.rows, NPZ_ROWS):
+                n = min(NPZ_ROWS, self.rows - start)
+                yield Block({f: _numeric(f, self.streams[f].read(n)) for f in fields}, start)
 
 
 def _natural(path: Path) -> list[Any]:
