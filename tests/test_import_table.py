@@ -14,7 +14,7 @@ import pytest
 from drumrheo.cli import main
 from drumrheo.data import synthetic as sy
 from drumrheo.data.dataset import open_dataset
-from drumrheo.data.importers import table as tb
+from drumrheo.data.importers import rows as tb
 from drumrheo.data.importers.table import import_table
 from drumrheo.data.writer import RunWriter
 from drumrheo.errors import DatasetError
@@ -319,7 +319,7 @@ def test_csv_streams_in_blocks(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) 
     lines = _lines(src)
     src.write_text("\n".join([*lines[:-1], lines[-1].replace(",", ",x", 1)]) + "\n")
     csv = tb.CsvSource(src, tb.GRAIN_FIELDS, ("frame",), {}, "--columns")
-    frames = tb._grouped(csv, list(csv.columns))
+    frames = tb.grouped(csv, list(csv.columns))
     assert next(frames).cols["x"].shape == (N,)
     with pytest.raises(DatasetError, match=rf"g.csv:{len(lines)}: field 'radius' = 'x"):
         list(frames)

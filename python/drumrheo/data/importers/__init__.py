@@ -1,4 +1,5 @@
 """Importers of other codes' output into a drumrheo dataset (`drumrheo import FORMAT SRC DIR`):
-`lammps` (text dumps, `dump` the streaming reader), `table` (CSV or NumPy files from any code),
-`moment` the contact moment both rebuild from contact forces; `drumrheo.data.writer` for the rest.
+`lammps` (text dumps, `dump` the streaming reader) and `table` (CSV or NumPy files from any code,
+read by `rows` and `npz`); `moment` the contact moment both rebuild from contact forces;
+`drumrheo.data.writer` for the rest.
 """
