@@ -10,8 +10,9 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
+use drumrheo_engine::broad_phase::CellGrid;
 use drumrheo_engine::solver::QuadDefinition;
-use drumrheo_engine::world::{SweepOptions, SweepOrder};
+use drumrheo_engine::world::{Activation, SweepOptions, SweepOrder};
 use drumrheo_engine::World;
 use drumrheo_run::packing::{build_world, settle};
 use drumrheo_run::{state_file, DrumConfig};
@@ -28,6 +29,39 @@ fn peak_rss_mib() -> f64 {
         .and_then(|l| l.split_whitespace().nth(1))
         .and_then(|kb| kb.parse::<f64>().ok())
         .map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
+/// Overlaps at the end of the step, % of d: every overlapping grain pair and grain–drum pair at
+/// q_{k+1} (the positions a record holds), whatever the solver saw at q̃.
+fn end_of_step_overlaps(w: &World, grid: &mut CellGrid, pairs: &mut Vec<(u32, u32)>) -> Vec<f64> {
+    let g = &w.grains;
+    let d = w.params.mean_diameter;
+    grid.build(&g.x, &g.y, 2.0 * g.max_radius());
+    grid.candidate_pairs(&g.x, &g.y, &g.radius, 0.0, false, pairs);
+    let mut out: Vec<f64> = pairs
+        .iter()
+        .map(|&(i, j)| {
+            let (i, j) = (i as usize, j as usize);
+            let dist = ((g.x[i] - g.x[j]).powi(2) + (g.y[i] - g.y[j]).powi(2)).sqrt();
+            (g.radius[i] + g.radius[j] - dist) / d * 100.0
+        })
+        .filter(|&o| o > 0.0)
+        .collect();
+    if let Some(drum) = &w.drum {
+        out.extend((0..g.len()).filter_map(|i| {
+            let o = (g.x[i].hypot(g.y[i]) + g.radius[i] - drum.radius) / d * 100.0;
+            (o > 0.0).then_some(o)
+        }));
+    }
+    out
+}
+
+/// Mean, p99 and max of a sample, sorting it.
+fn spread(v: &mut [f64]) -> (f64, f64, f64) {
+    v.sort_by(f64::total_cmp);
+    let mean = v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let p99 = v.get(v.len() * 99 / 100).copied().unwrap_or(0.0);
+    (mean, p99, v.last().copied().unwrap_or(0.0))
 }
 
 fn config_for(mode: &str) -> DrumConfig {
@@ -112,7 +146,8 @@ fn main() {
              [--seconds S (0.5) | --steps N] [--spinup S (1)] \
              [--order bottomup|topdown|shuffled] [--streams K] [--walls-last] [--cold] \
              [--quad after|lmgc90] [--max-checks M] [--relax W] [--trace] \
-             [--prep-max-checks M] [--e-n E]"
+             [--prep-max-checks M] [--e-n E] [--activation predicted|gap] \
+             [--state FILE]"
         );
         return;
     }
@@ -147,7 +182,19 @@ fn main() {
     for mode in modes {
         let config = config_for(mode);
         let prep_checks = value("--prep-max-checks", 0.0) as u32;
-        let mut w = prepared(mode, &config, spinup, prep_checks);
+        let mut w = match text("--state") {
+            Some(path) => {
+                let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("--state {path}: {e}"));
+                eprintln!("restored {path}");
+                state_file::restore(&bytes).unwrap()
+            }
+            None => prepared(mode, &config, spinup, prep_checks),
+        };
+        w.params.activation = match text("--activation") {
+            Some("gap") => Activation::GapTerm,
+            Some("predicted") | None => Activation::PredictedGap,
+            Some(other) => panic!("--activation {other}: predicted or gap"),
+        };
         let defaults = SweepOptions::default();
         let options = SweepOptions {
             order: match text("--order") {
@@ -173,8 +220,12 @@ fn main() {
         w.params.e_n_wall = value("--e-n", w.params.e_n_wall);
         let trace = has("--trace");
         eprintln!(
-            "{options:?}, max_checks {}, relaxation {}, e_n {} / wall {}",
-            w.params.max_checks, w.params.relaxation, w.params.e_n, w.params.e_n_wall
+            "{options:?}, {:?}, max_checks {}, relaxation {}, e_n {} / wall {}",
+            w.params.activation,
+            w.params.max_checks,
+            w.params.relaxation,
+            w.params.e_n,
+            w.params.e_n_wall
         );
         let steps = match value("--steps", 0.0) {
             n if n > 0.0 => n as u64,
@@ -183,15 +234,22 @@ fn main() {
         let seconds = steps as f64 * config.solver.dt;
         let (mut sweeps, mut active, mut updates, mut unconverged) = (0u64, 0u64, 0f64, 0u64);
         let mut overlaps: Vec<f64> = Vec::new();
+        let mut end_overlaps: Vec<f64> = Vec::new();
+        let (mut grid, mut end_pairs) = (CellGrid::default(), Vec::new());
+        let mut step_sweeps: Vec<f64> = Vec::new();
+        let (mut closed, mut carrying) = (0u64, 0u64);
         let mut no_impulse = 0u64;
         let solve_before = w.stage_times().solve;
-        let t0 = Instant::now();
+        let mut t0 = Instant::now();
         for k in 0..steps {
             let s = *w.step().unwrap();
             sweeps += s.sweeps as u64;
             active += s.active_contacts as u64;
             updates += s.sweeps as f64 * s.active_contacts as f64;
             unconverged += u64::from(!s.converged);
+            step_sweeps.push(s.sweeps as f64);
+            closed += w.contacts().gap.iter().filter(|&&g| g <= 0.0).count() as u64;
+            carrying += w.contacts().r_n.iter().filter(|&&r| r > 0.0).count() as u64;
             if trace {
                 eprintln!(
                     "step {k}: sweeps {} converged {} QuadDV {:.3} QuadDVR {:.3} MeanDVoR {:.3}",
@@ -202,19 +260,29 @@ fn main() {
             if k % 10 != 0 {
                 continue;
             }
-            no_impulse += w.contacts().r_n.iter().filter(|&&r| r == 0.0).count() as u64;
+            // Contacts closed at q̃ (all the active ones with the default activation).
+            let c = w.contacts();
             let d = w.params.mean_diameter;
-            overlaps.extend(w.contacts().gap.iter().map(|g| (-g).max(0.0) / d * 100.0));
+            for (g, r) in c.gap.iter().zip(&c.r_n) {
+                if *g <= 0.0 {
+                    no_impulse += u64::from(*r == 0.0);
+                    overlaps.push(-g / d * 100.0);
+                }
+            }
+            let t_overlaps = Instant::now();
+            end_overlaps.extend(end_of_step_overlaps(&w, &mut grid, &mut end_pairs));
+            // Not the engine's time: keep it out of the wall clock.
+            t0 -= t_overlaps.elapsed();
         }
         let wall = t0.elapsed().as_secs_f64();
         let solve = w.stage_times().solve - solve_before;
-        overlaps.sort_by(f64::total_cmp);
-        let mean_ov = overlaps.iter().sum::<f64>() / overlaps.len().max(1) as f64;
-        let p99 = overlaps
-            .get(overlaps.len() * 99 / 100)
+        let (mean_ov, p99, max_ov) = spread(&mut overlaps);
+        let (end_mean, end_p99, end_max) = spread(&mut end_overlaps);
+        step_sweeps.sort_by(f64::total_cmp);
+        let median_sweeps = step_sweeps
+            .get(step_sweeps.len() / 2)
             .copied()
             .unwrap_or(0.0);
-        let max_ov = overlaps.last().copied().unwrap_or(0.0);
         let per_sim_s = wall / seconds;
         let ns_update = solve * 1e9 / updates.max(1.0);
         let sweeps_step = sweeps as f64 / steps as f64;
@@ -230,11 +298,16 @@ fn main() {
             steps
         );
         println!("wall seconds per simulated second : {per_sim_s:.1}");
-        println!("sweeps per step                   : {sweeps_step:.1}");
+        println!("sweeps per step mean / median     : {sweeps_step:.1} / {median_sweeps:.0}");
         println!(
             "active contacts (mean)            : {:.0} ({:.2} per grain)",
             active as f64 / steps as f64,
             active as f64 / steps as f64 / w.grains.len() as f64
+        );
+        println!(
+            "closed at q~ / carrying r_n > 0   : {:.0} / {:.0}",
+            closed as f64 / steps as f64,
+            carrying as f64 / steps as f64
         );
         println!("ns per active-contact update      : {ns_update:.2} (solver stage only)");
         println!(
@@ -244,7 +317,12 @@ fn main() {
         println!("unconverged steps                 : {unconverged} of {steps}");
         println!("overlap % d mean / p99 / max      : {mean_ov:.3} / {p99:.3} / {max_ov:.3}");
         println!(
-            "active contacts without impulse   : {:.1} %",
+            "  at end of step, every pair      : {end_mean:.3} / {end_p99:.3} / {end_max:.3} \
+             ({:.0} overlapping pairs per sampled step)",
+            end_overlaps.len() as f64 / steps.div_ceil(10) as f64
+        );
+        println!(
+            "closed contacts without impulse   : {:.1} %",
             100.0 * no_impulse as f64 / overlaps.len().max(1) as f64
         );
         println!(

@@ -47,7 +47,7 @@ def _merge(base: dict[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]
 # tests/test_config_fuzz.py asserts this table has exactly the fields of the presets.
 U32_MAX = 2**32 - 1
 U64_MAX = 2**64 - 1
-_F, _U32, _U64 = "f64", "u32", "u64"
+_F, _U32, _U64, _STR = "f64", "u32", "u64", "str"
 FIELD_TYPES: dict[str, dict[str, str]] = {
     "drum": {"radius": _F, "rpm": "[f64]"},
     "grains": {"n": "u32?", "fill": "f64?", "d_min": _F, "d_max": _F, "density": _F},
@@ -55,6 +55,7 @@ FIELD_TYPES: dict[str, dict[str, str]] = {
     "solver": {
         "dt": _F, "theta": _F, "tol": _F, "check_every": _U32, "max_checks": _U32,
         "relaxation": _F, "alert_d": _F, "resort_every": _U32, "threads": _U32, "max_speed": _F,
+        "activation": _STR,
     },
     "protocol": {
         "runs": _U32, "seed": _U64, "n_frames": _U32, "transient_turns": _F, "settle_ke": _F,
@@ -66,6 +67,7 @@ _ALLOWED = {
     _F: "a finite number",
     _U32: f"an integer in [0, {U32_MAX}]",
     _U64: f"an integer in [0, {U64_MAX}]",
+    _STR: "a string",
 }
 
 
@@ -82,6 +84,10 @@ def _shown(value: Any) -> str:
 
 
 def _check_scalar(kind: str, value: Any, path: str) -> None:
+    if kind == _STR:
+        if not isinstance(value, str):
+            raise ConfigError(f"{path} = {_shown(value)}: allowed {_ALLOWED[_STR]}")
+        return
     if kind == _F:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{path} = {_shown(value)}: allowed {_ALLOWED[_F]}")

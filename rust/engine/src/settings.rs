@@ -30,6 +30,10 @@ pub struct EngineParams {
     pub max_speed: f64,
     /// Mean diameter, m: the unit of overlaps in the statistics.
     pub mean_diameter: f64,
+    /// Which candidates the solver sees (docs/physics.md §2.4). State files written before
+    /// this option existed restore with the default.
+    #[serde(default)]
+    pub activation: Activation,
 }
 
 impl EngineParams {
@@ -41,6 +45,38 @@ impl EngineParams {
             relaxation: self.relaxation,
             quad: QuadDefinition::default(),
         }
+    }
+}
+
+/// Which candidate contacts enter the contact problem of a step (docs/physics.md §2.4).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Activation {
+    /// Only contacts closed at the predicted configuration, g(q̃) ≤ 0, with Newton restitution
+    /// (LMGC90's RST_CLB): an open contact is ignored for the whole step, so a grain can move
+    /// up to |u_n| h into its neighbour before it is seen.
+    #[default]
+    PredictedGap,
+    /// Also every candidate within the alert distance that is open at q̃ (g̃ > 0), with the
+    /// condition u_n + g̃/(θh) ≥ 0 ⟂ r_n ≥ 0 and no restitution: a contact that would close
+    /// during the step is stopped at contact (g(q_{k+1}) ≥ 0 to first order). Closed contacts
+    /// are treated as by `PredictedGap`.
+    GapTerm,
+}
+
+impl Activation {
+    /// The config spelling (`solver.activation`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Activation::PredictedGap => "predicted_gap",
+            Activation::GapTerm => "gap_term",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        [Activation::PredictedGap, Activation::GapTerm]
+            .into_iter()
+            .find(|a| a.name() == name)
     }
 }
 

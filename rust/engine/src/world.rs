@@ -17,7 +17,7 @@ use crate::solver::{self, BodyVel, Criteria, SolverContact};
 use crate::walls::{Drum, Partner, Segment};
 
 pub use crate::contact_set::ContactSet;
-pub use crate::settings::{EngineParams, SolverPath, SweepOptions, SweepOrder};
+pub use crate::settings::{Activation, EngineParams, SolverPath, SweepOptions, SweepOrder};
 pub use crate::step_report::{EngineError, StageTimes, StepStats};
 
 pub struct World {
@@ -293,6 +293,11 @@ impl World {
 
     /// Local frames, gaps, Delassus diagonals and constant velocity terms of the active
     /// contacts; wall contacts first (docs/physics.md §2.5), then grain pairs in sweep order.
+    ///
+    /// A contact closed at q̃ (g̃ ≤ 0) gets Newton restitution, e U⁻ in its constant term. With
+    /// [`Activation::GapTerm`] an open candidate (0 < g̃ < alert) enters too, with g̃/(θh) in
+    /// place of the restitution term: x_{k+1} = q̃ + θh v_{k+1}, so Ũ_n = u_n + g̃/(θh) ≥ 0 is
+    /// g(q_{k+1}) ≥ 0 to first order, and the law needs no other change.
     fn prepare_contacts(&mut self) {
         let n = self.grains.len();
         let wall_body = n as u32;
@@ -303,6 +308,8 @@ impl World {
         let mut walls = std::mem::take(&mut self.wall_scratch);
         let p = &self.params;
         let g = &self.grains;
+        let gap_term = p.activation == Activation::GapTerm;
+        let theta_h = p.theta * p.dt;
         for i in 0..n {
             let (xi, yi, ri) = (self.x_pred[i], self.y_pred[i], g.radius[i]);
             walls.clear();
@@ -327,7 +334,8 @@ impl World {
             }
             candidates += walls.len() as u32;
             for &(partner, gap, nrm, wall_ut) in &walls {
-                if gap > 0.0 {
+                let open = gap > 0.0;
+                if open && !gap_term {
                     continue;
                 }
                 let v = self.v_begin[i];
@@ -335,6 +343,11 @@ impl World {
                 let u_minus_n = v[0] * nrm[0] + v[1] * nrm[1];
                 let u_minus_t = -v[0] * nrm[1] + v[1] * nrm[0] - ri * v[2] + wall_ut;
                 let (r_n, r_t) = self.warm_impulse(key(i as u32, partner));
+                let (u_const_n, u_const_t) = if open {
+                    (gap / theta_h, wall_ut)
+                } else {
+                    (p.e_n_wall * u_minus_n, wall_ut + p.e_t * u_minus_t)
+                };
                 self.solver_contacts.push(SolverContact {
                     i: i as u32,
                     j: wall_body,
@@ -349,8 +362,8 @@ impl World {
                     w_nn: mi,
                     inv_w_nn: 1.0 / mi,
                     mu: p.mu_wall,
-                    u_const_n: p.e_n_wall * u_minus_n,
-                    u_const_t: wall_ut + p.e_t * u_minus_t,
+                    u_const_n,
+                    u_const_t,
                     r_n,
                     r_t,
                 });
@@ -373,7 +386,8 @@ impl World {
             let dist = (dx * dx + dy * dy).sqrt();
             let (ri, rj) = (g.radius[iu], g.radius[ju]);
             let gap = dist - ri - rj;
-            if gap > 0.0 || dist == 0.0 {
+            let open = gap > 0.0;
+            if (open && !gap_term) || dist == 0.0 {
                 continue;
             }
             let nrm = [dx / dist, dy / dist];
@@ -384,6 +398,11 @@ impl World {
             let (mi, mj) = (g.inv_mass[iu], g.inv_mass[ju]);
             let w_nn = mi + mj;
             let (r_n, r_t) = self.warm_impulse(key(i, Partner::Grain(j)));
+            let (u_const_n, u_const_t) = if open {
+                (gap / theta_h, 0.0)
+            } else {
+                (p.e_n * u_minus_n, p.e_t * u_minus_t)
+            };
             self.solver_contacts.push(SolverContact {
                 i,
                 j,
@@ -398,8 +417,8 @@ impl World {
                 w_nn,
                 inv_w_nn: 1.0 / w_nn,
                 mu: p.mu,
-                u_const_n: p.e_n * u_minus_n,
-                u_const_t: p.e_t * u_minus_t,
+                u_const_n,
+                u_const_t,
                 r_n,
                 r_t,
             });

@@ -7,7 +7,7 @@
 
 use drumrheo_engine::grains::GrainSet;
 use drumrheo_engine::solver::QuadDefinition;
-use drumrheo_engine::world::{SolverPath, SweepOptions, SweepOrder};
+use drumrheo_engine::world::{Activation, SolverPath, SweepOptions, SweepOrder};
 use drumrheo_engine::{EngineParams, World};
 
 const GOLDEN_HASH: u64 = 0x00f9_3468_2b35_26b1;
@@ -65,6 +65,7 @@ fn scene(threads: u32) -> World {
         threads,
         max_speed: 20.0,
         mean_diameter: 2.0 * MEAN_RADIUS,
+        activation: Activation::PredictedGap,
     };
     World::new(params, grains).with_drum(DRUM_RADIUS, 1.0)
 }
@@ -93,11 +94,22 @@ impl Fnv1a {
 /// Steps the scene and hashes the state in slot order (slots are part of the state: the sweep
 /// order follows them) and the last step's impulses in solver order.
 fn stepped_hash(threads: u32, path: SolverPath) -> u64 {
-    stepped_hash_with(threads, path, SweepOptions::default())
+    stepped_hash_with(
+        threads,
+        path,
+        SweepOptions::default(),
+        Activation::PredictedGap,
+    )
 }
 
-fn stepped_hash_with(threads: u32, path: SolverPath, options: SweepOptions) -> u64 {
+fn stepped_hash_with(
+    threads: u32,
+    path: SolverPath,
+    options: SweepOptions,
+    activation: Activation,
+) -> u64 {
     let mut world = scene(threads);
+    world.params.activation = activation;
     world.set_solver_path(path);
     world.set_sweep_options(options);
     world
@@ -142,7 +154,7 @@ fn two_threads_hash_the_same() {
     assert_eq!(stepped_hash(2, SolverPath::Fastest), GOLDEN_HASH);
 }
 
-/// Every non-default sweep option changes the bits (so it is in effect) and gives the same bits
+/// Every non-default sweep option and the gap-term activation change the bits (so it is in effect) and gives the same bits
 /// on both solver paths and any thread count.
 #[test]
 fn sweep_options_are_deterministic_and_in_effect() {
@@ -164,13 +176,20 @@ fn sweep_options_are_deterministic_and_in_effect() {
             ..defaults
         },
     ];
-    for options in variants {
-        let hash = stepped_hash_with(1, SolverPath::Fastest, options);
-        assert_ne!(hash, GOLDEN_HASH, "{options:?} changed nothing");
+    let variants = variants
+        .map(|o| (o, Activation::PredictedGap))
+        .into_iter()
+        .chain([(defaults, Activation::GapTerm)]);
+    for (options, activation) in variants {
+        let hash = stepped_hash_with(1, SolverPath::Fastest, options, activation);
+        assert_ne!(
+            hash, GOLDEN_HASH,
+            "{options:?} {activation:?} changed nothing"
+        );
         assert_eq!(
-            stepped_hash_with(2, SolverPath::Scalar, options),
+            stepped_hash_with(2, SolverPath::Scalar, options, activation),
             hash,
-            "{options:?}"
+            "{options:?} {activation:?}"
         );
     }
 }

@@ -4,6 +4,7 @@
 //! [`DrumConfig::validated`]); every error names the field, its value and the allowed range, so
 //! the engine itself can assume sane numbers.
 
+use drumrheo_engine::world::Activation;
 use drumrheo_engine::EngineParams;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
@@ -67,6 +68,9 @@ pub struct SolverSection {
     pub threads: u32,
     /// A grain faster than this (m/s) stops the run: something blew up.
     pub max_speed: f64,
+    /// Which candidates enter the contact problem: `predicted_gap` (g(q̃) ≤ 0, LMGC90's
+    /// RST_CLB) or `gap_term` (also open candidates, u_n + g/(θh) ≥ 0); docs/physics.md §2.4.
+    pub activation: String,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -144,6 +148,7 @@ impl Default for SolverSection {
             resort_every: 200,
             threads: 1,
             max_speed: 20.0,
+            activation: Activation::default().name().to_string(),
         }
     }
 }
@@ -443,6 +448,13 @@ impl DrumConfig {
             return Err(bad("solver.threads", s.threads, "1 to 256"));
         }
         positive("solver.max_speed", s.max_speed)?;
+        if Activation::from_name(&s.activation).is_none() {
+            return Err(bad(
+                "solver.activation",
+                format!("{:?}", s.activation),
+                "\"predicted_gap\" or \"gap_term\"",
+            ));
+        }
         let p = &self.protocol;
         if p.runs < 1 {
             return Err(bad("protocol.runs", p.runs, ">= 1"));
@@ -535,6 +547,7 @@ pub fn engine_params(c: &DrumConfig) -> EngineParams {
         threads: c.solver.threads,
         max_speed: c.solver.max_speed,
         mean_diameter: d,
+        activation: Activation::from_name(&c.solver.activation).unwrap_or_default(),
     }
 }
 

@@ -1,6 +1,7 @@
 //! The engine cases of docs/physics.md §6, each against its analytic value.
 
 use drumrheo_engine::grains::GrainSet;
+use drumrheo_engine::world::Activation;
 use drumrheo_engine::{EngineParams, World};
 use drumrheo_run::packing::{build_world, settle};
 use drumrheo_run::DrumConfig;
@@ -26,6 +27,7 @@ fn params(dt: f64, gravity: f64) -> EngineParams {
         threads: 1,
         max_speed: 100.0,
         mean_diameter: 3.3e-3,
+        activation: Activation::PredictedGap,
     }
 }
 
@@ -94,6 +96,65 @@ fn normal_wall_impact_rebounds_with_e_n() {
     let ratio = -w.grains.vy[0] / -1.0;
     assert!((ratio - 0.46).abs() < 0.01 * 0.46, "rebound ratio {ratio}");
     assert!(w.grains.y[0] > r + 1e-3, "it must have left the wall");
+}
+
+/// A disk moving at v onto a plane from a gap gap0 with θhv < gap0 < hv: the contact is open
+/// at q̃ (g̃ = gap0 − θhv > 0) but closes during the step (docs/physics.md §2.4). Returns the
+/// gaps and the vertical velocities at the end of steps 1 and 2.
+fn impact_within_a_step(activation: Activation) -> ([f64; 2], [f64; 2]) {
+    let (r, v, gap0) = (1.65e-3, 0.5, 0.35e-3);
+    let mut p = params(1e-3, 9.81);
+    p.activation = activation;
+    let mut w = World::new(p, one_disk(0.0, r + gap0, r)).with_segment([-1.0, 0.0], [1.0, 0.0]);
+    w.grains.vy[0] = -v;
+    let mut gap = [0.0; 2];
+    let mut vy = [0.0; 2];
+    for k in 0..2 {
+        w.step().unwrap();
+        gap[k] = w.grains.y[0] - r;
+        vy[k] = w.grains.vy[0];
+    }
+    (gap, vy)
+}
+
+#[test]
+fn impact_within_a_step_penetrates_with_the_predicted_gap_and_stops_with_the_gap_term() {
+    let (h, g0, v, gap0, e) = (1e-3, 9.81, 0.5, 0.35e-3, 0.46);
+    let g_pred = gap0 - 0.5 * h * v;
+    let tol = 1e-15; // m, round-off on positions of ~2e-3 m
+                     // Predicted gap: step 1 is free flight, overlap v h + g h²/2 − gap0 (4.7 % d); step 2
+                     // sees the contact closed and rebounds with e_n (v + g h), penetrating θh(1 − e_n)|v_1| more.
+    let (gap, vy) = impact_within_a_step(Activation::PredictedGap);
+    let overlap_1 = v * h + 0.5 * g0 * h * h - gap0;
+    assert!(
+        (-gap[0] - overlap_1).abs() < tol,
+        "{} vs {overlap_1}",
+        -gap[0]
+    );
+    assert!((vy[1] - e * (v + g0 * h)).abs() < 1e-12, "{}", vy[1]);
+    let overlap_2 = overlap_1 + 0.5 * h * (1.0 - e) * (v + g0 * h);
+    assert!(
+        (-gap[1] - overlap_2).abs() < tol,
+        "{} vs {overlap_2}",
+        -gap[1]
+    );
+    // Gap term: step 1 stops the disk exactly at contact, moving at g̃/(θh); step 2 rebounds
+    // with e_n times that speed, not the impact speed, and penetrates (1 − e_n) g̃.
+    let (gap, vy) = impact_within_a_step(Activation::GapTerm);
+    assert!(
+        gap[0].abs() < tol,
+        "overlap {} m at the end of the impact step",
+        -gap[0]
+    );
+    let v_stop = g_pred / (0.5 * h);
+    assert!((vy[0] + v_stop).abs() < 1e-12, "{} vs {}", vy[0], -v_stop);
+    assert!(
+        (vy[1] - e * v_stop).abs() < 1e-12,
+        "{} vs {}",
+        vy[1],
+        e * v_stop
+    );
+    assert!((-gap[1] - (1.0 - e) * g_pred).abs() < tol, "{}", -gap[1]);
 }
 
 #[test]
