@@ -1,7 +1,9 @@
 //! Engine benchmark: the paper drum after settling, at 6 rpm, at LMGC90-comparable settings
-//! (dt = 1e-3 s, Quad tol 1e-4, check every 10, up to 1000 sweeps) and at the paper preset.
+//! (dt = 1e-3 s, Quad tol 1e-4, check every 10, up to 1000 sweeps) and at the paper preset;
+//! `lmgc1000` is LMGC90's reference drum (1000 disks, R = 0.08395 m, 4 rpm) at the same settings.
 //!
-//! `cargo bench --bench engine [-- quick|quickp|lmgc|paper] [--seconds S | --steps N] [--spinup S]`
+//! `cargo bench --bench engine [-- quick|quickp|lmgc|lmgc1000|paper] [--seconds S | --steps N]
+//! [--spinup S]`
 //! Prints wall seconds per simulated second, sweeps per step, active contacts, ns per
 //! active-contact update, overlaps (mean / p99 / max, % of d), peak RSS, and ratios against
 //! the LMGC90 figures measured on this machine (docs/physics.md §7). The settled and spun-up state
@@ -68,6 +70,12 @@ fn config_for(mode: &str) -> DrumConfig {
     let small = mode.starts_with("quick");
     let mut c = DrumConfig::preset(if small { "quick" } else { "paper" }).unwrap();
     c.drum.rpm = vec![6.0];
+    if mode == "lmgc1000" {
+        // The LMGC90 reference run (/work/shared/reference): same fill, 1000 disks, 4 rpm.
+        c.grains.n = Some(1000);
+        c.drum.radius = 0.08395;
+        c.drum.rpm = vec![4.0];
+    }
     if mode == "quickp" {
         c.solver.tol = 1.666e-4;
         c.solver.check_every = 10;
@@ -84,12 +92,23 @@ fn config_for(mode: &str) -> DrumConfig {
 
 /// The settled and spun-up world, from the cache if there. `prep_checks` (0: the mode's own) caps
 /// the solver during settling and spin-up, so a state can be prepared with converged steps.
-fn prepared(mode: &str, config: &DrumConfig, spinup: f64, prep_checks: u32) -> World {
+/// `activation` is in force from the deposit on (the default's files keep their names).
+fn prepared(
+    mode: &str,
+    config: &DrumConfig,
+    spinup: f64,
+    prep_checks: u32,
+    activation: Activation,
+) -> World {
     let dir = PathBuf::from("benchmarks/out");
     std::fs::create_dir_all(&dir).unwrap();
+    let tag = match activation {
+        Activation::PredictedGap => String::new(),
+        other => format!("-{}", other.name()),
+    };
     let name = match prep_checks {
-        0 => format!("engine-{mode}-spinup{spinup}.state"),
-        m => format!("engine-{mode}-spinup{spinup}-prepchecks{m}.state"),
+        0 => format!("engine-{mode}-spinup{spinup}{tag}.state"),
+        m => format!("engine-{mode}-spinup{spinup}-prepchecks{m}{tag}.state"),
     };
     let path = dir.join(name);
     if let Ok(bytes) = std::fs::read(&path) {
@@ -100,6 +119,7 @@ fn prepared(mode: &str, config: &DrumConfig, spinup: f64, prep_checks: u32) -> W
     }
     let t0 = Instant::now();
     let mut w = build_world(config, 1).unwrap();
+    w.params.activation = activation;
     if prep_checks > 0 {
         w.params.max_checks = prep_checks;
     }
@@ -111,7 +131,7 @@ fn prepared(mode: &str, config: &DrumConfig, spinup: f64, prep_checks: u32) -> W
         t0.elapsed().as_secs_f64(),
         s.settled
     );
-    w.set_drum_omega(DrumConfig::omega(6.0));
+    w.set_drum_omega(DrumConfig::omega(config.drum.rpm[0]));
     let steps = (spinup / config.solver.dt).round() as u64;
     let t1 = Instant::now();
     for k in 0..steps {
@@ -142,12 +162,12 @@ fn main() {
         .collect();
     if args.iter().any(|a| a == "--help" || a == "-h") {
         println!(
-            "cargo bench --bench engine -- [quick|quickp|lmgc|paper]... \
+            "cargo bench --bench engine -- [quick|quickp|lmgc|lmgc1000|paper]... \
              [--seconds S (0.5) | --steps N] [--spinup S (1)] \
              [--order bottomup|topdown|shuffled] [--streams K] [--walls-last] [--cold] \
              [--quad after|lmgc90] [--max-checks M] [--relax W] [--trace] \
              [--prep-max-checks M] [--e-n E] [--activation predicted|gap] \
-             [--state FILE]"
+             [--prep-activation predicted|gap] [--state FILE]"
         );
         return;
     }
@@ -169,7 +189,7 @@ fn main() {
         let named: Vec<&str> = args
             .iter()
             .map(String::as_str)
-            .filter(|a| ["quick", "quickp", "lmgc", "paper"].contains(a))
+            .filter(|a| ["quick", "quickp", "lmgc", "lmgc1000", "paper"].contains(a))
             .collect();
         if named.is_empty() {
             vec!["lmgc", "paper"]
@@ -182,19 +202,27 @@ fn main() {
     for mode in modes {
         let config = config_for(mode);
         let prep_checks = value("--prep-max-checks", 0.0) as u32;
+        let activation = match text("--activation") {
+            Some("gap") => Activation::GapTerm,
+            Some("predicted") | None => Activation::PredictedGap,
+            Some(other) => panic!("--activation {other}: predicted or gap"),
+        };
+        // --prep-activation: the activation of the deposit and spin-up, if not --activation's.
+        let prep_activation = match text("--prep-activation") {
+            Some("gap") => Activation::GapTerm,
+            Some("predicted") => Activation::PredictedGap,
+            None => activation,
+            Some(other) => panic!("--prep-activation {other}: predicted or gap"),
+        };
         let mut w = match text("--state") {
             Some(path) => {
                 let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("--state {path}: {e}"));
                 eprintln!("restored {path}");
                 state_file::restore(&bytes).unwrap()
             }
-            None => prepared(mode, &config, spinup, prep_checks),
+            None => prepared(mode, &config, spinup, prep_checks, prep_activation),
         };
-        w.params.activation = match text("--activation") {
-            Some("gap") => Activation::GapTerm,
-            Some("predicted") | None => Activation::PredictedGap,
-            Some(other) => panic!("--activation {other}: predicted or gap"),
-        };
+        w.params.activation = activation;
         let defaults = SweepOptions::default();
         let options = SweepOptions {
             order: match text("--order") {
@@ -290,7 +318,7 @@ fn main() {
             "== {mode}: {} grains, {} rpm, dt = {} s, tol = {}, check every {}, \
                   <= {} sweeps, {} steps measured after {spinup} s of rotation",
             w.grains.len(),
-            6,
+            config.drum.rpm[0],
             config.solver.dt,
             config.solver.tol,
             config.solver.check_every,
