@@ -53,3 +53,20 @@ def test_partial_toml_out_of_range_names_the_field(tmp_path: Path,
     assert main(["simulate", "--config", str(path), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
     assert err == "drumrheo: error: solver.dt = -1: allowed > 0" and "\n" not in err
+
+
+def test_activation_is_a_named_choice(tmp_path: Path) -> None:
+    """solver.activation (docs/physics.md §2.4): the default, the alternative, and one line
+    naming the field and the allowed values for anything else."""
+    assert load_config("paper")["solver"]["activation"] == "predicted_gap"
+    path = tmp_path / "c.toml"
+    path.write_text('preset = "quick"\n[solver]\nactivation = "gap_term"\n')
+    assert load_config(path)["solver"]["activation"] == "gap_term"
+    for bad, message in [
+        ('"gap"', 'solver.activation = "gap": allowed "predicted_gap" or "gap_term"'),
+        ("1.0", "solver.activation = 1.0: allowed a string"),
+    ]:
+        path.write_text(f'preset = "quick"\n[solver]\nactivation = {bad}\n')
+        with pytest.raises(ConfigError) as err:
+            load_config(path)
+        assert str(err.value) == message
