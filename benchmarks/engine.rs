@@ -316,14 +316,16 @@ fn main() {
         let sweeps_step = sweeps as f64 / steps as f64;
         println!(
             "== {mode}: {} grains, {} rpm, dt = {} s, tol = {}, check every {}, \
-                  <= {} sweeps, {} steps measured after {spinup} s of rotation",
+                  <= {} sweeps, {} steps measured from {}, {:?}",
             w.grains.len(),
             config.drum.rpm[0],
             config.solver.dt,
             config.solver.tol,
             config.solver.check_every,
             w.params.check_every * w.params.max_checks,
-            steps
+            steps,
+            text("--state").map_or(format!("{spinup} s of rotation"), str::to_string),
+            w.params.activation
         );
         println!("wall seconds per simulated second : {per_sim_s:.1}");
         println!("sweeps per step mean / median     : {sweeps_step:.1} / {median_sweeps:.0}");
