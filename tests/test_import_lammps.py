@@ -105,7 +105,8 @@ def test_rerun_lammps_and_import(tmp_path: Path) -> None:
     lmp = os.environ.get("LMP") or shutil.which("lmp")
     if lmp is None:
         pytest.skip("no LAMMPS binary (set LMP)")
-    subprocess.run([lmp, "-in", str(DATA / "drum.in"), "-var", "out", str(tmp_path)],
+    subprocess.run([lmp, "-in", str(DATA / "drum.in"), "-var", "out", str(tmp_path),
+                    "-var", "here", str(DATA)],
                    cwd=tmp_path, check=True, capture_output=True, timeout=600)
     manifest = import_lammps(tmp_path / "grains.dump.gz", tmp_path / "ds",
                              pairs=tmp_path / "pairs.dump.gz", wall=WALL_COLUMNS,

@@ -51,7 +51,9 @@ def damping(kn: float, m_eff: float, e: float) -> tuple[float, float]:
 class LammpsDrum:
     name = "LAMMPS"
 
-    def __init__(self, drum: Drum, x: np.ndarray, y: np.ndarray, r: np.ndarray):
+    def __init__(self, drum: Drum, x: np.ndarray, y: np.ndarray, r: np.ndarray,
+                 v: np.ndarray | None = None):
+        """``v``: optional (vx, vy, ω) of each disk, shape (n, 3)."""
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         from lammps import lammps
 
@@ -69,7 +71,10 @@ class LammpsDrum:
                              for k, (xi, yi, ri) in enumerate(zip(x, y, r, strict=True)))
             data.write_text(f"peers drum\n\n{len(r)} atoms\n1 atom types\n"
                             f"{-half} {half} xlo xhi\n{-half} {half} ylo yhi\n"
-                            f"-0.002 0.002 zlo zhi\n\nAtoms # sphere\n\n{rows}\n")
+                            f"-0.002 0.002 zlo zhi\n\nAtoms # sphere\n\n{rows}\n"
+                            + ("" if v is None else "\nVelocities\n\n" + "\n".join(
+                                f"{k + 1} {a:.17g} {b:.17g} 0 0 0 {w:.17g}"
+                                for k, (a, b, w) in enumerate(v)) + "\n"))
             for cmd in ("units si", "dimension 2", "atom_style sphere", "boundary f f p",
                         "newton off", "comm_modify vel yes", "atom_modify map array",
                         f"read_data {data}"):
@@ -79,8 +84,8 @@ class LammpsDrum:
         variables = {"kn": self.kn, "gn": gn, "gn_wall": gn_wall, "mu": drum.mu,
                      "mu_wall": drum.mu_wall, "R": drum.radius, "rpm": drum.rpm, "tstart": 0.0,
                      "zlo": -0.002, "zhi": 0.002}
-        for k, v in variables.items():
-            lmp.command(f"variable {k} equal {v:.17g}")
+        for name, value in variables.items():
+            lmp.command(f"variable {name} equal {value:.17g}")
         lmp.command(f"timestep {self.dt:.17g}")
         lmp.command(f"neighbor {0.25 * drum.mean_diameter:.17g} bin")
         lmp.command("neigh_modify delay 0 every 1 check yes")

@@ -22,7 +22,8 @@ class PymunkDrum:
     name = "pymunk"
 
     def __init__(self, drum: Drum, x: np.ndarray, y: np.ndarray, r: np.ndarray, *,
-                 dt: float, iterations: int):
+                 dt: float, iterations: int, v: np.ndarray | None = None):
+        """``v``: optional (vx, vy, ω) of each disk, shape (n, 3)."""
         self.dt = dt
         self.iterations = iterations
         space = pymunk.Space(threaded=False)
@@ -30,11 +31,14 @@ class PymunkDrum:
         space.iterations = iterations
         space.collision_slop = 1.0e-3 * drum.mean_diameter
         f_grain, e_grain = math.sqrt(drum.mu), math.sqrt(drum.e_n)
-        self.bodies = []
-        for xi, yi, ri in zip(x, y, r, strict=True):
+        self.bodies: list[pymunk.Body] = []
+        for k, (xi, yi, ri) in enumerate(zip(x, y, r, strict=True)):
             mass = drum.density * math.pi * ri * ri
             body = pymunk.Body(mass, pymunk.moment_for_circle(mass, 0.0, ri))
             body.position = (float(xi), float(yi))
+            if v is not None:
+                body.velocity = (float(v[k][0]), float(v[k][1]))
+                body.angular_velocity = float(v[k][2])
             shape = pymunk.Circle(body, float(ri))
             shape.friction, shape.elasticity = f_grain, e_grain
             space.add(body, shape)

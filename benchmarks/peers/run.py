@@ -1,13 +1,15 @@
 """The same drum in pymunk, LAMMPS and drumrheo, side by side (issue 11, item 3).
 
     python benchmarks/peers/run.py --n 1000 [--sim-seconds 0.3] [--spinup 1.5] [--repeats 3]
-        [--only drumrheo,pymunk,lammps] [--pymunk-iterations 20] [--json FILE]
+        [--only drumrheo,pymunk,lammps] [--pymunk-iterations 20] [--state FILE] [--json FILE]
 
 Needs the ``bench`` extra (pymunk, lammps[mpi]); LAMMPS' library needs the venv's lib directory
 on LD_LIBRARY_PATH, which this script adds and restarts itself with when it is missing.
 
 drumrheo settles the drum's packing at rest (benchmarks/peers/drum.py says which drum); every
-peer starts from that packing with the drum switched on at t = 0, turns ``--spinup`` simulated
+peer starts from that packing with the drum switched on at t = 0 (or, with ``--state``, from a
+saved drumrheo state of that drum, positions and velocities: e.g. one that benchmarks/
+campaign_cost.py's ``--state-dir`` keeps, already flowing), turns ``--spinup`` simulated
 seconds (not timed; at 6 rpm 1.5 s is 54°, past the first avalanche of the settled bed), then
 runs ``--repeats`` windows of ``--sim-seconds`` each, the peers in turn (window 1 of each, then
 window 2 of each, …) so that a change of the machine's load falls on all of them alike. Only the
@@ -85,6 +87,7 @@ def machine() -> dict[str, Any]:
 
 def peers(n: int, *, sim_seconds: float, spinup: float, repeats: int, frame_every: float,
           only: tuple[str, ...], pymunk_iterations: int, rpm: float = 6.0,
+          state: Path | None = None,
           say: Any = None) -> dict[str, Any]:
     from drumrheo.sim.engine import Simulation
 
@@ -94,13 +97,21 @@ def peers(n: int, *, sim_seconds: float, spinup: float, repeats: int, frame_ever
     start = machine()
     say(f"{start['cpu']}, load {start['load_1min']:.2f}; drum: {n} disks, R {drum.radius:.5f} m,"
         f" {rpm:g} rpm, drumrheo at {source}")
-    sim = Simulation(config, seed=1)
-    t0 = time.perf_counter()
-    settle = sim.settle()
-    say(f"drumrheo settled the packing in {settle['steps']} steps ({time.perf_counter() - t0:.0f}"
-        " s wall); every peer starts from it")
+    if state is None:
+        sim = Simulation(config, seed=1)
+        t0 = time.perf_counter()
+        settle = sim.settle()
+        say(f"drumrheo settled the packing in {settle['steps']} steps "
+            f"({time.perf_counter() - t0:.0f} s wall); every peer starts from it at rest")
+    else:
+        sim = Simulation.restore(state.read_bytes(), config)
+        if sim.n_grains != n:
+            sys.exit(f"--state: {state} holds {sim.n_grains} disks, --n asks for {n}")
+        say(f"every peer starts from drumrheo's state {state} (t = {sim.time:.3f} s), "
+            "positions and velocities")
     g = sim.grains()
     x, y, r = g["x"].copy(), g["y"].copy(), g["radius"].copy()
+    v = None if state is None else np.column_stack([g["vx"], g["vy"], g["omega"]])
     sim.set_rpm(rpm)
     runners: list[Any] = []
     for name in only:
@@ -109,11 +120,12 @@ def peers(n: int, *, sim_seconds: float, spinup: float, repeats: int, frame_ever
         elif name == "pymunk":
             from pymunk_drum import PymunkDrum
 
-            runners.append(PymunkDrum(drum, x, y, r, dt=drum.dt, iterations=pymunk_iterations))
+            runners.append(PymunkDrum(drum, x, y, r, dt=drum.dt, iterations=pymunk_iterations,
+                                      v=v))
         else:
             from lammps_drum import LammpsDrum
 
-            runners.append(LammpsDrum(drum, x, y, r))
+            runners.append(LammpsDrum(drum, x, y, r, v))
     for p in runners:
         t0 = time.perf_counter()
         p.advance(round(spinup / p.dt))
@@ -140,7 +152,8 @@ def peers(n: int, *, sim_seconds: float, spinup: float, repeats: int, frame_ever
                 f"({cpus[p.name][-1]:.1f} CPU s) per simulated s")
     result: dict[str, Any] = {"n": n, "rpm": rpm, "drumrheo_settings_from": source,
                               "sim_seconds": sim_seconds, "spinup_s": spinup,
-                              "repeats": repeats, "peers": {}}
+                              "repeats": repeats, "start": "settled packing at rest"
+                              if state is None else f"drumrheo state {state}", "peers": {}}
     for p in runners:
         row = {"settings": p.settings(), "dt": p.dt, "threads": p.threads,
                "wall_s_per_sim_s": statistics.median(walls[p.name]),
@@ -193,6 +206,8 @@ def main() -> None:
     parser.add_argument("--frame-every", type=float, default=0.02, help="simulated s")
     parser.add_argument("--only", default=",".join(PEERS))
     parser.add_argument("--pymunk-iterations", type=int, default=20)
+    parser.add_argument("--state", type=Path,
+                        help="start every peer from this drumrheo state (Simulation.save bytes)")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     only = tuple(s.strip().lower() for s in args.only.split(","))
@@ -203,7 +218,7 @@ def main() -> None:
         _ensure_lammps_libs()
     result = peers(args.n, sim_seconds=args.sim_seconds, spinup=args.spinup,
                    repeats=args.repeats, frame_every=args.frame_every, only=only,
-                   pymunk_iterations=args.pymunk_iterations)
+                   pymunk_iterations=args.pymunk_iterations, state=args.state)
     if args.json is not None:
         args.json.write_text(json.dumps(result, indent=1) + "\n")
 
