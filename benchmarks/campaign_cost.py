@@ -91,7 +91,9 @@ def _spun_up(snapshot: bytes, config: dict[str, Any], rpm: float, spinup_steps: 
     sim.advance(spinup_steps)
     if cache is not None:
         cache.parent.mkdir(parents=True, exist_ok=True)
-        cache.write_bytes(sim.save())
+        tmp = cache.with_name(cache.name + f".{os.getpid()}.tmp")
+        tmp.write_bytes(sim.save())
+        tmp.replace(cache)  # whole or absent for another process reading it
     return sim
 
 
@@ -134,7 +136,10 @@ def campaign_cost(preset: str = "paper", *, steps: int = 200, speeds: list[float
     rpms = [float(r) for r in config["drum"]["rpm"]]
     dt = float(config["solver"]["dt"])
     runs = int(config["protocol"]["runs"])
-    seed = run_seed(int(config["protocol"]["seed"]), rpms[0], 0)
+    # the packing of the preset's first run, whichever speeds are measured: runs of a few
+    # speeds each (e.g. in parallel) share it and the spun-up states of --state-dir
+    first_rpm = float(load_config(preset)["drum"]["rpm"][0])
+    seed = run_seed(int(config["protocol"]["seed"]), first_rpm, 0)
     at_start = machine()
     say(f"{at_start['cpu']}, {at_start['cores']} cores, load {at_start['load_1min']:.2f}; "
         f"preset {preset}: {config['grains']['n']} disks, dt {dt:g} s, {runs} runs × "
