@@ -15,7 +15,9 @@ then the measured settling plus its transient and recorded steps (the run crate'
 ``round(transient_turns · n_frames · steps_per_frame)`` and ``n_frames · steps_per_frame``) at
 that per-step cost, and the campaign ``runs`` such runs per speed. The wall time on W single-thread
 workers is at least the longest run and at least the total over W; the larger of the two is
-printed, with which one binds.
+printed, with which one binds. Both projections are printed: at the measured wall time per step
+and at the process CPU time per step (on a machine shared with other jobs the wall time counts
+their share of the cores too; idle, the two agree).
 
 ``--state-dir`` keeps each speed's spun-up state (named by the campaign identity, the speed, the
 seed and the spin-up) so a rerun times the same window without turning the drum again.
@@ -100,16 +102,18 @@ def _spun_up(snapshot: bytes, config: dict[str, Any], rpm: float, spinup_steps: 
 def measure_window(sim: Any, steps: int) -> dict[str, Any]:
     """Times ``steps`` steps one by one; sweeps, cap hits and contacts of each."""
     sweeps, capped, contacts = [], 0, []
-    wall = 0.0
+    wall = cpu = 0.0
     for _ in range(steps):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         sim.advance(1)
         wall += time.perf_counter() - t0
+        cpu += time.process_time() - c0
         s = sim.stats
         sweeps.append(int(s["sweeps"]))
         capped += not bool(s["converged"])
         contacts.append(int(s["active_contacts"]))
     return {"steps": steps, "wall_s": wall, "wall_s_per_step": wall / steps,
+            "cpu_s": cpu, "cpu_s_per_step": cpu / steps,
             "sweeps_mean": statistics.fmean(sweeps), "sweeps_max": max(sweeps),
             "steps_at_cap": capped, "active_contacts_mean": statistics.fmean(contacts),
             "surface_angle_deg": sim.surface_angle_deg()}
@@ -146,17 +150,17 @@ def campaign_cost(preset: str = "paper", *, steps: int = 200, speeds: list[float
         f"{len(rpms)} speeds; one engine thread")
 
     sim = Simulation(config, seed=seed)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     settle = sim.settle()
-    settle_wall = time.perf_counter() - t0
+    settle_wall, settle_cpu = time.perf_counter() - t0, time.process_time() - c0
     say(f"settling (seed {seed}): {settle['steps']} steps ({settle['time']:.3f} s simulated) in "
-        f"{settle_wall:.1f} s wall")
+        f"{settle_wall:.1f} s wall ({settle_cpu:.1f} s CPU)")
     snapshot = sim.save()
     # the cached states belong to one config and one engine version
     ident = hashlib.sha256(json.dumps([campaign_identity(config), __version__],
                                       sort_keys=True).encode()).hexdigest()[:12]
 
-    plans, step_wall, windows = {}, {}, {}
+    plans, step_wall, step_cpu, windows = {}, {}, {}, {}
     for rpm in rpms:
         label = rpm_label(rpm)
         spinup_steps = round(spinup_turns * 60.0 / abs(rpm) / dt)
@@ -168,32 +172,39 @@ def campaign_cost(preset: str = "paper", *, steps: int = 200, speeds: list[float
         spin_wall = time.perf_counter() - t0
         win = measure_window(run, steps)
         win.update(spinup_steps=spinup_steps, spinup_wall_s=spin_wall,
-                   wall_s_per_simulated_s=win["wall_s_per_step"] / dt)
+                   wall_s_per_simulated_s=win["wall_s_per_step"] / dt,
+                   cpu_s_per_simulated_s=win["cpu_s_per_step"] / dt)
         windows[label] = win
         step_wall[label] = win["wall_s_per_step"]
+        step_cpu[label] = win["cpu_s_per_step"]
         plans[label] = run_plan(config, rpm, int(settle["steps"]))
         say(f"{label} rpm: after {spinup_steps} steps ({spinup_turns:g} turn, {spin_wall:.0f} s "
             f"wall) {steps} steps in {win['wall_s']:.2f} s = "
-            f"{win['wall_s_per_simulated_s']:.1f} wall s per simulated s; "
+            f"{win['wall_s_per_simulated_s']:.1f} wall s ({win['cpu_s_per_simulated_s']:.1f} CPU "
+            "s) per simulated s; "
             f"{win['sweeps_mean']:.0f} sweeps per step (max {win['sweeps_max']}, "
             f"{win['steps_at_cap']} at the cap), {win['active_contacts_mean']:.0f} active "
             f"contacts, surface {win['surface_angle_deg']:.1f}°")
 
     proj = project(plans, step_wall, settle_wall, runs, workers)
+    proj_cpu = project(plans, step_cpu, settle_cpu, runs, workers)
     at_end = machine()
     for label, p in plans.items():
         say(f"  one run at {label} rpm: {p['settling']} + {p['transient']} + {p['recorded']} "
-            f"steps (settling + transient + recorded) ≈ {proj['run_core_h'][label]:.3g} core-h")
-    say(f"campaign: {runs} × {len(rpms)} runs ≈ {proj['core_h']:.3g} core-h "
-        f"(longest run {proj['longest_run_h']:.3g} h)")
-    for w, v in proj["wall_on_workers"].items():
-        say(f"  on {w} workers: ≥ {v['wall_h']:.3g} h wall ({v['binds']} binds)")
-    say(f"load {at_start['load_1min']:.2f} at start, {at_end['load_1min']:.2f} at end")
+            f"steps (settling + transient + recorded) ≈ {proj['run_core_h'][label]:.3g} core-h "
+            f"({proj_cpu['run_core_h'][label]:.3g} at the CPU time)")
+    for name, pr in (("wall time", proj), ("CPU time", proj_cpu)):
+        say(f"campaign at the measured {name} per step: {runs} × {len(rpms)} runs ≈ "
+            f"{pr['core_h']:.3g} core-h (longest run {pr['longest_run_h']:.3g} h); "
+            + "; ".join(f"on {w} workers ≥ {v['wall_h']:.3g} h ({v['binds']} binds)"
+                        for w, v in pr["wall_on_workers"].items()))
+    say(f"load {at_start['load_1min']:.2f} at start, {at_end['load_1min']:.2f} at end (on an "
+        "idle machine wall and CPU time agree; with other jobs the wall time is the larger)")
     return {"preset": preset, "n_grains": int(config["grains"]["n"]), "dt": dt, "runs": runs,
             "seed": seed, "spinup_turns": spinup_turns,
             "settle": {"steps": int(settle["steps"]), "wall_s": settle_wall,
-                       "settled": bool(settle["settled"])},
-            "plans": plans, "windows": windows, "projection": proj,
+                       "cpu_s": settle_cpu, "settled": bool(settle["settled"])},
+            "plans": plans, "windows": windows, "projection": proj, "projection_cpu": proj_cpu,
             "machine": {**at_start, "load_1min_end": at_end["load_1min"]}}
 
 

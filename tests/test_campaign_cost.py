@@ -67,6 +67,10 @@ def test_quick_preset_projection_adds_up() -> None:
         longest = max(longest, run_s)
     proj = out["projection"]
     assert proj["core_h"] == pytest.approx(total_s / 3600.0)
+    cpu = sum(runs * (settle["cpu_s"] + (p["transient"] + p["recorded"])
+                      * out["windows"][label]["cpu_s_per_step"])
+              for label, p in out["plans"].items())
+    assert out["projection_cpu"]["core_h"] == pytest.approx(cpu / 3600.0)
     for w in (2, 16, 60):
         wall = proj["wall_on_workers"][str(w)]
         assert wall["wall_h"] == pytest.approx(max(longest, total_s / w) / 3600.0)
