@@ -1,6 +1,6 @@
 """The same drum in pymunk, LAMMPS and drumrheo, side by side (issue 11, item 3).
 
-    python benchmarks/peers/run.py --n 1000 [--sim-seconds 0.3] [--spinup 1.5] [--repeats 3]
+    python benchmarks/peers/run.py --n 1000 [--sim-seconds 0.3] [--spinup 3] [--repeats 3]
         [--only drumrheo,pymunk,lammps] [--pymunk-iterations 20] [--state FILE] [--json FILE]
 
 Needs the ``bench`` extra (pymunk, lammps[mpi]); LAMMPS' library needs the venv's lib directory
@@ -10,7 +10,7 @@ drumrheo settles the drum's packing at rest (benchmarks/peers/drum.py says which
 peer starts from that packing with the drum switched on at t = 0 (or, with ``--state``, from a
 saved drumrheo state of that drum, positions and velocities: e.g. one that benchmarks/
 campaign_cost.py's ``--state-dir`` keeps, already flowing), turns ``--spinup`` simulated
-seconds (not timed; at 6 rpm 1.5 s is 54°, past the first avalanche of the settled bed), then
+seconds (not timed; at 6 rpm 3 s is 0.3 turn, past the first avalanche of the settled bed), then
 runs ``--repeats`` windows of ``--sim-seconds`` each, the peers in turn (window 1 of each, then
 window 2 of each, …) so that a change of the machine's load falls on all of them alike. Only the
 stepping is timed; frames are sampled every ``--frame-every`` simulated seconds in between.
@@ -201,7 +201,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--n", type=int, default=1000, help="disks: 1000 or 7183")
     parser.add_argument("--sim-seconds", type=float, default=0.3, help="per timed window")
-    parser.add_argument("--spinup", type=float, default=1.5, help="simulated s before timing")
+    parser.add_argument("--spinup", type=float, default=3.0, help="simulated s before timing")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--frame-every", type=float, default=0.02, help="simulated s")
     parser.add_argument("--only", default=",".join(PEERS))
