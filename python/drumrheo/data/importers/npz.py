@@ -128,11 +128,16 @@ class NpzStack:
                     return f"{self.path}: array '{self.columns[field]}' [{row}]"
                 return f"{self.path}: array '{self.columns.get(field, field)}' [{k}, {row}]"
 
-            if previous is not None and label <= previous:
-                raise DatasetError(f"{where(0, 'frame')} = {label} after {previous}, allowed "
-                                   "increasing frame values")
+            _check_increasing(previous, label, where(0, 'frame'), "")
             previous = label
             yield Frame(label, cols, where)
+
+
+def _check_increasing(previous: int | None, label: int, where: str, of_previous: str) -> None:
+    """Frames must come in increasing order of their labels; ``where`` names the frame's cell."""
+    if previous is not None and label <= previous:
+        raise DatasetError(f"{where} = {label} after {previous}{of_previous}, allowed "
+                           "increasing frame values")
 
 
 class NpzFrames:
@@ -179,9 +184,7 @@ class NpzFrames:
                 return (f"{path}: array '{col}'" if field in ("frame", "t") else
                         f"{path}: array '{col}' [{row}]")
 
-            if previous is not None and label <= previous:
-                raise DatasetError(f"{where(0, 'frame')} = {label} after {previous} (the "
-                                   "previous file), allowed increasing frame values")
+            _check_increasing(previous, label, where(0, 'frame'), " (the previous file)")
             previous = label
             yield Frame(label, cols, where)
 
