@@ -82,7 +82,7 @@ def analyze(
     write_json(results / FITS_FILE, fits)
     config = config_path(ds.root)
     summary = {
-        "dataset": dataset_info(ds.root),
+        "dataset": dataset_info(ds.root, footers=ds.footers),
         "config_toml": config.read_text() if config.exists() else "",
         "fields": gsf.metadata(),
         "timing_s": {"fields": t_fields, "total": time.perf_counter() - t0},

@@ -95,12 +95,52 @@ def _check_columns(path: Path, table: str, schema: pa.Schema) -> None:
             )
 
 
-def _read_footer(path: Path, table: str) -> tuple[dict[str, Any], list[str]]:
-    """Check one Parquet file's footer against the contract; return its drumrheo metadata and
-    its column names."""
+class Footers:
+    """The parsed Parquet footers of one dataset's files, each read once.
+
+    A footer is what every check and pass of an analysis needs first (schema, key-value metadata,
+    row counts, row-group statistics), and with a large metadata value it costs seconds to read
+    and parse; so a `Dataset` keeps the ones it has read, keyed by path, and hands them on
+    (`pyarrow.parquet.ParquetFile(path, metadata=...)`). An entry is trusted only while the
+    file's size and modification time are those it was read at, so a file rewritten meanwhile
+    is read again; the cache lives as long as the `Dataset`, never across commands.
+    """
+
+    def __init__(self) -> None:
+        self._entries: dict[Path, tuple[tuple[int, int], pq.FileMetaData]] = {}
+
+    def metadata(self, path: Path) -> pq.FileMetaData:
+        """The footer of ``path``; DatasetError in one line if it is not a readable Parquet
+        file."""
+        try:
+            st = path.stat()
+            stamp = (st.st_size, st.st_mtime_ns)
+            hit = self._entries.get(path)
+            if hit is not None and hit[0] == stamp:
+                return hit[1]
+            md = pq.read_metadata(path)
+        except (pa.ArrowInvalid, OSError) as err:
+            first = str(err).splitlines()[0] if str(err) else type(err).__name__
+            raise DatasetError(f"{path}: not a readable Parquet file ({first})") from None
+        self._entries[path] = (stamp, md)
+        return md
+
+    def num_rows(self, path: Path) -> int:
+        return int(self.metadata(path).num_rows)
+
+    def parquet_file(self, path: Path) -> pq.ParquetFile:
+        """``path`` opened for reading row groups, on the footer already read."""
+        return pq.ParquetFile(path, metadata=self.metadata(path))
+
+
+def _read_footer(path: Path, table: str, footers: Footers
+                 ) -> tuple[dict[str, Any], list[str], pq.FileMetaData]:
+    """Check one Parquet file's footer against the contract; return its drumrheo metadata, its
+    column names and the footer."""
+    md = footers.metadata(path)
     try:
-        schema = pq.read_schema(path)
-    except (pa.ArrowInvalid, OSError) as err:
+        schema = md.schema.to_arrow_schema()
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError, OSError) as err:
         first = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise DatasetError(f"{path}: not a readable Parquet file ({first})") from None
     raw = (schema.metadata or {}).get(METADATA_KEY.encode())
@@ -124,7 +164,7 @@ def _read_footer(path: Path, table: str) -> tuple[dict[str, Any], list[str]]:
     if missing_meta:
         raise DatasetError(f"{path}: '{METADATA_KEY}' metadata lacks {', '.join(missing_meta)}")
     _check_columns(path, table, schema)
-    return meta, list(schema.names)
+    return meta, list(schema.names), md
 
 
 @dataclass
@@ -200,11 +240,13 @@ class Dataset:
     """
 
     def __init__(self, root: Path, runs: dict[RunKey, _RunFiles], meta: dict[RunKey, dict],
-                 columns: dict[Path, list[str]] | None = None):
+                 columns: dict[Path, list[str]] | None = None, footers: Footers | None = None):
         self.root = root
         self._runs = runs
         self._meta = meta
         self._columns = columns or {}
+        #: the footers read when the dataset was opened, for every later pass to reuse
+        self.footers = footers or Footers()
         self._warned: set[tuple[str, str]] = set()
 
     # --- runs -------------------------------------------------------------------------------
@@ -248,7 +290,8 @@ class Dataset:
             self.metadata(rpm, run)  # DatasetError naming a run that is not there
         wanted = {(float(r), int(k)) for r, k in keys}
         return Dataset(self.root, {k: v for k, v in self._runs.items() if k in wanted},
-                       {k: v for k, v in self._meta.items() if k in wanted}, self._columns)
+                       {k: v for k, v in self._meta.items() if k in wanted}, self._columns,
+                       self.footers)
 
     def files(self, table: str, rpm: float | None = None) -> list[Path]:
         """The Parquet files of ``table`` over the complete runs (of one speed if given)."""
@@ -343,8 +386,11 @@ def _check_consistent(key: RunKey, label: str, metas: list[dict[str, Any]], wher
     return first
 
 
-def open_dataset(path: str | Path | Dataset) -> Dataset:
-    """Open and check a dataset directory; warn about (and skip) runs that are not complete."""
+def open_dataset(path: str | Path | Dataset, *, footers: Footers | None = None) -> Dataset:
+    """Open and check a dataset directory; warn about (and skip) runs that are not complete.
+
+    ``footers`` (another `Dataset`'s ``footers`` of the same directory) saves reading again the
+    footers of the files that have not changed since."""
     if isinstance(path, Dataset):
         return path
     root = Path(path)
@@ -373,15 +419,16 @@ def open_dataset(path: str | Path | Dataset) -> Dataset:
         )
     meta: dict[RunKey, dict] = {}
     columns: dict[Path, list[str]] = {}
+    footers = footers if footers is not None else Footers()
     for key, rf in sorted(with_grains.items()):
         if not rf.complete:
             continue
         for table, files in rf.files.items():
-            footers = [_read_footer(p, table) for p in files]
-            columns.update((p, names) for p, (_, names) in zip(files, footers, strict=True))
-            first = _check_consistent(key, rf.label, [m for m, _ in footers], files[0])
+            read = [_read_footer(p, table, footers) for p in files]
+            columns.update((p, names) for p, (_, names, _) in zip(files, read, strict=True))
+            first = _check_consistent(key, rf.label, [m for m, _, _ in read], files[0])
             if table == "grains":
                 meta[key] = first
     if not meta:
         raise DatasetError(f"{root}: no complete runs (found {len(runs)} run(s), none complete)")
-    return Dataset(root, runs, meta, columns)
+    return Dataset(root, runs, meta, columns, footers)

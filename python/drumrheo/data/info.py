@@ -17,10 +17,8 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-import pyarrow.parquet as pq
-
 from drumrheo.data.checkpoint import progress_of
-from drumrheo.data.dataset import _scan_layout, open_dataset
+from drumrheo.data.dataset import Footers, _scan_layout, open_dataset
 from drumrheo.data.paths import (
     CHECKPOINTS_DIR,
     RPM_DIR,
@@ -64,12 +62,13 @@ def _checkpointed(root: Path) -> set[tuple[float, int]]:
     return out
 
 
-def dataset_info(path: str | Path) -> dict[str, Any]:
+def dataset_info(path: str | Path, *, footers: Footers | None = None) -> dict[str, Any]:
     """Speeds, runs per speed and per status, frames, rows and bytes on disk per table.
 
     ``runs`` lists every run with its ``status`` (complete, in_flight, incomplete, missing); in
     flight ones carry the checkpoint's ``phase, step, steps_total, sim_time_s, frames, n_frames,
-    wall_s, eta_s, checkpoint_at, checkpoint_age_s``.
+    wall_s, eta_s, checkpoint_at, checkpoint_age_s``. ``footers`` (an open `Dataset`'s) saves
+    reading again the footers it has read.
     """
     root = Path(path)
     if not root.is_dir():
@@ -81,10 +80,11 @@ def dataset_info(path: str | Path) -> dict[str, Any]:
         raise DatasetError(f"{root}: no runs (no grains, runs or checkpoints directory, and no "
                            "config.toml naming any)")
     meta: dict[tuple[float, int], dict[str, Any]] = {}
+    footers = footers if footers is not None else Footers()
     if any(rf.complete and rf.files.get("grains") for rf in layout.values()):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # the info lists the other runs explicitly
-            ds = open_dataset(root)
+            ds = open_dataset(root, footers=footers)
         meta = ds._meta
     runs: list[dict[str, Any]] = []
     for key in keys:
@@ -109,7 +109,7 @@ def dataset_info(path: str | Path) -> dict[str, Any]:
                      for p in layout[(rpm, r["run"])].files.get(table, [])]
             if files:
                 tables[table] = {"files": len(files),
-                                 "rows": sum(pq.ParquetFile(p).metadata.num_rows for p in files),
+                                 "rows": sum(footers.num_rows(p) for p in files),
                                  "bytes": sum(p.stat().st_size for p in files)}
         by = {s: [r["run"] for r in mine if r["status"] == s]
               for s in ("complete", "in_flight", "incomplete", "missing")}

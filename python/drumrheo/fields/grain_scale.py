@@ -98,6 +98,7 @@ def grain_scale_fields(
         raise ConfigError(
             f"strain_rate_convention = {strain_rate_convention!r}: allowed 'study' or 'jop'"
         )
+    dataset = open_dataset(dataset)  # once: both passes reuse its footers
     sums = accumulate(dataset, cell, surface_angle_deg=surface_angle_deg, nu_binning=nu_binning,
                       progress=progress, kernel=kernel, threads=threads, speeds=speeds)
     table = fields_table(sums, convention=strain_rate_convention, nu_min=nu_min,
@@ -106,8 +107,7 @@ def grain_scale_fields(
     if lagrangian:
         if progress is not None:
             progress("Lagrangian deformation")
-        lagr, meta = lagrangian_fields(dataset if isinstance(dataset, Dataset)
-                                       else open_dataset(dataset), sums.speeds, cell,
+        lagr, meta = lagrangian_fields(dataset, sums.speeds, cell,
                                        convention=strain_rate_convention, threads=threads)
         table = join_fields(table, lagr)
     else:

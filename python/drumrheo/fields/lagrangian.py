@@ -48,10 +48,9 @@ from typing import Any
 
 import numpy as np
 import polars as pl
-import pyarrow.parquet as pq
 from scipy.spatial import cKDTree
 
-from drumrheo.data.dataset import Dataset
+from drumrheo.data.dataset import Dataset, Footers
 from drumrheo.data.paths import run_of_part
 from drumrheo.errors import ConfigError, DatasetError
 from drumrheo.fields.sums import SpeedInfo
@@ -125,16 +124,17 @@ def affine_step(p0: np.ndarray, p1: np.ndarray, cutoff: float = CUTOFF_D,
     return AffineStep(f_xx, f_xy, f_yx, f_yy, np.where(ok, d2, np.nan), cnt, ok)
 
 
-def iter_frames(files: Sequence[Path]
+def iter_frames(files: Sequence[Path], footers: Footers | None = None
                 ) -> Iterator[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
     """(frame, grain ids, (N, 2) lab positions, (N, 2) lab velocities) of one run's part files,
     frame by frame, grains in id order (row order where the table has no ``grain`` column). Reads
     one row group at a time; the rows must come in nondecreasing frame order (the recorder
-    writes them so)."""
+    writes them so). ``footers`` (the dataset's) saves reading each file's footer again."""
+    footers = footers if footers is not None else Footers()
     pending: dict[str, np.ndarray] | None = None
     last = -1
     for path in files:
-        pf = pq.ParquetFile(path)
+        pf = footers.parquet_file(path)
         has_id = "grain" in pf.schema_arrow.names
         cols = ["frame", "x", "y", "vx", "vy"] + (["grain"] if has_id else [])
         for g in range(pf.num_row_groups):
@@ -217,7 +217,8 @@ def lookback_frames(n_frames: int) -> int:
 
 
 def run_pass(files: Sequence[Path], info: SpeedInfo, run: int, n_frames: int, cell: float,
-             convention: str = "study", cutoff: float = CUTOFF_D) -> tuple[pl.DataFrame, int]:
+             convention: str = "study", cutoff: float = CUTOFF_D,
+             footers: Footers | None = None) -> tuple[pl.DataFrame, int]:
     """Per-cell sums (n_l, s_l: δ_L; n_d, s_d: D²_min) of one run, and the grain-rows read."""
     d = info.mean_diameter
     e_x, e_z = info.basis()
@@ -229,7 +230,7 @@ def run_pass(files: Sequence[Path], info: SpeedInfo, run: int, n_frames: int, ce
     prev: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
     pairs_done = 0
     rows = 0
-    for frame, ids, lab, vel in iter_frames(files):
+    for frame, ids, lab, vel in iter_frames(files, footers):
         p = lab / d
         rows += len(p)
         key = grid.keys(p @ e_x, p @ e_z, cell)
@@ -284,7 +285,7 @@ def lagrangian_fields(ds: Dataset, speeds: dict[float, SpeedInfo], cell: float, 
 
     def one(job: tuple[float, SpeedInfo, int, list[Path], int]) -> tuple[pl.DataFrame, int]:
         rpm, info, run, mine, n_frames = job
-        part, n = run_pass(mine, info, run, n_frames, cell, convention, cutoff)
+        part, n = run_pass(mine, info, run, n_frames, cell, convention, cutoff, ds.footers)
         return part.with_columns(pl.lit(rpm, pl.Float64).alias("rpm")), n
 
     # runs are independent; cKDTree and numpy release the GIL in their loops, so threads use
