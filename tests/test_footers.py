@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import collections
 import os
+import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -16,7 +17,7 @@ import pytest
 
 from drumrheo.analysis import analyze
 from drumrheo.data import synthetic as sy
-from drumrheo.data.dataset import Footers
+from drumrheo.data.footers import Footers
 
 #: The ways the Python side can read a footer (the compiled kernel's reads, one per file and
 #: pass, go through Rust and are not seen here).
@@ -72,3 +73,88 @@ def test_a_footer_is_read_again_once_the_file_changes(flowing: Path, tmp_path: P
     pq.write_table(table.slice(0, 10), path)
     os.utime(path, ns=(1, 1))  # a different mtime even on a coarse clock
     assert footers.num_rows(path) == 10
+
+
+# --- grain centres against the drum radius (from the footer's row-group statistics) ---------
+
+
+def rewritten(src: Path, dst: Path, change: Callable[[pl.DataFrame], pl.DataFrame]) -> Path:
+    """A copy of dataset ``src`` whose first grains file has its rows changed by ``change``,
+    one row group per frame, the metadata kept."""
+    import shutil
+
+    shutil.copytree(src, dst)
+    path = next(iter(sorted(dst.rglob("grains/**/part-0.parquet"))))
+    table = pq.read_table(path)
+    new = change(pl.from_arrow(table)).to_arrow().cast(table.schema)  # type: ignore[union-attr]
+    per_frame = table.num_rows // len(set(table.column("frame").to_pylist()))
+    pq.write_table(new.replace_schema_metadata(table.schema.metadata), path,
+                   row_group_size=per_frame)
+    return path
+
+
+def analyze_line(root: Path, capsys: pytest.CaptureFixture[str]) -> tuple[int, str]:
+    from drumrheo.cli import main
+
+    code = main(["analyze", str(root), "--n-boot", "2"])
+    return code, capsys.readouterr().err.strip()
+
+
+@pytest.mark.parametrize("radii_too", [False, True])
+def test_grains_in_mm_are_refused(flowing: Path, tmp_path: Path, radii_too: bool,
+                                  capsys: pytest.CaptureFixture[str]) -> None:
+    """A foreign grains table in mm (positions, and radii or not) against metadata in m: one
+    line naming the file, the frames and rows, the allowed range."""
+    scaled = ["x", "y", "radius"] if radii_too else ["x", "y"]
+    path = rewritten(flowing, tmp_path / "mm", lambda df: df.with_columns(
+        pl.col(c) * 1000 for c in scaled))
+    code, text = analyze_line(tmp_path / "mm", capsys)
+    assert code == 2
+    assert len(text.splitlines()) == 1, text
+    assert text.startswith(f"drumrheo: error: {path}: row group 0 (frames 0-0, rows 0-"), text
+    radius = sy.SyntheticDrum().drum_radius
+    if radii_too:
+        assert f"allowed < drum_radius {radius:.6g} m" in text, text
+    else:
+        assert re.search(r"a grain centre at [xy] = -?[0-9.]+ m, allowed \|[xy]\| <= 0\.06",
+                         text), text
+
+
+def test_grains_off_the_drum_centre_are_refused(flowing: Path, tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    """Positions taken from the drum's lowest point instead of its centre (y shifted by R): the
+    frame and the limit are named."""
+    radius = sy.SyntheticDrum().drum_radius
+    path = rewritten(flowing, tmp_path / "shifted", lambda df: df.with_columns(
+        pl.when(pl.col("frame") == 2).then(pl.col("y") + radius).otherwise(pl.col("y"))))
+    code, text = analyze_line(tmp_path / "shifted", capsys)
+    assert code == 2
+    assert f"{path}: row group 2 (frames 2-2, " in text, text
+    r_max = pq.read_table(path).column("radius").to_numpy().max()
+    assert f"allowed |y| <= {radius + r_max:.6g} m" in text, text
+
+
+@pytest.mark.parametrize(("beyond", "ok"), [(0.9, True), (1.1, False)])
+def test_a_grain_overlapping_the_wall_passes(flowing: Path, tmp_path: Path, beyond: float,
+                                             ok: bool, capsys: pytest.CaptureFixture[str]
+                                             ) -> None:
+    """One grain's centre moved ``beyond`` largest radii past the wall, straight down: within
+    one radius it is an overlap with the wall and passes the check; beyond it, an error."""
+    radius = sy.SyntheticDrum().drum_radius
+    src = next(iter(sorted(flowing.rglob("grains/**/part-0.parquet"))))
+    r_max = float(pq.read_table(src).column("radius").to_numpy().max())
+    rewritten(flowing, tmp_path / "wall", lambda df: df.with_columns(
+        pl.when(pl.int_range(pl.len()) == 0).then(pl.lit(0.0)).otherwise(pl.col("x"))
+        .alias("x"),
+        pl.when(pl.int_range(pl.len()) == 0).then(pl.lit(-(radius + beyond * r_max)))
+        .otherwise(pl.col("y")).alias("y")))
+    from drumrheo.data.dataset import open_dataset
+
+    if ok:
+        open_dataset(tmp_path / "wall")
+    else:
+        from drumrheo.errors import DatasetError
+
+        with pytest.raises(DatasetError, match=r"row group 0 \(frames 0-0, rows 0-\d+\): a "
+                           r"grain centre at y = -"):
+            open_dataset(tmp_path / "wall")

@@ -5,8 +5,10 @@ A dataset directory holds three hive-partitioned tables (``grains``, ``contacts`
 ``<table>/rpm=<rpm>/run=<run>/part-<k>.parquet`` and one manifest per run under
 ``runs/rpm=<rpm>/run=<run>.json``. Only runs whose manifest says ``"complete": true`` are
 analysed; the others are skipped with a warning that names them. Every file is checked from its
-footer only (key-value metadata ``drumrheo``, schema version, column names and types), so opening
-a dataset costs a few milliseconds per file and never reads rows.
+footer only (`drumrheo.data.footers`: key-value metadata ``drumrheo``, schema version, column
+names and types, grain centres against the drum radius from the row-group statistics), so opening
+a dataset costs a few milliseconds per file and never reads rows; the footers read are kept in
+``Dataset.footers`` for the passes of the analysis.
 
 The analysis needs nothing but this module's view of the data, so any engine that writes the
 schema can be analysed.
@@ -23,8 +25,8 @@ from typing import Any
 
 import polars as pl
 import pyarrow as pa
-import pyarrow.parquet as pq
 
+from drumrheo.data.footers import Footers, check_inside, read_footer
 from drumrheo.data.paths import (
     RPM_DIR,
     RUN_DIR,
@@ -34,17 +36,7 @@ from drumrheo.data.paths import (
     rpm_label,
     run_label,
 )
-from drumrheo.data.schemas import (
-    ALTERNATIVE_TYPES,
-    EXACT_TYPES,
-    HIVE_SCHEMA,
-    METADATA_KEY,
-    REQUIRED_COLUMNS,
-    REQUIRED_METADATA,
-    SCHEMA_VERSION,
-    SCHEMAS,
-    TABLES,
-)
+from drumrheo.data.schemas import EXACT_TYPES, HIVE_SCHEMA, SCHEMAS, TABLES
 from drumrheo.errors import DatasetError
 
 RunKey = tuple[float, int]
@@ -55,116 +47,6 @@ def _parse_rpm(text: str, where: Path) -> float:
         return float(text)
     except ValueError:
         raise DatasetError(f"{where}: partition 'rpm={text}' is not a number") from None
-
-
-def _kind(dtype: pa.DataType) -> str:
-    if pa.types.is_integer(dtype) or pa.types.is_floating(dtype):
-        return "number"
-    if pa.types.is_string(dtype) or pa.types.is_large_string(dtype):
-        return "text"
-    return str(dtype)
-
-
-def _check_columns(path: Path, table: str, schema: pa.Schema) -> None:
-    """The columns of one file against docs/dataset.md: the required ones present; every known
-    column of the exact type (grains) or of the same kind, number or text (stats, contacts: cast
-    when scanned); columns the contract does not know are allowed and left alone."""
-    names = set(schema.names)
-    twice = sorted({n for n in schema.names if schema.names.count(n) > 1})
-    if twice:
-        raise DatasetError(f"{path}: column '{twice[0]}' appears more than once")
-    missing = [c for c in REQUIRED_COLUMNS[table] if c not in names]
-    if missing:
-        raise DatasetError(
-            f"{path}: foreign Parquet file (a {table} table needs columns {', '.join(missing)})"
-        )
-    for f in SCHEMAS[table]:
-        if f.name not in names:
-            continue
-        got = schema.field(f.name).type
-        if table in EXACT_TYPES:
-            allowed = (f.type, *ALTERNATIVE_TYPES.get((table, f.name), ()))
-            if not any(got.equals(t) for t in allowed):
-                raise DatasetError(
-                    f"{path}: column '{f.name}' has type {got}, expected {f.type}"
-                )
-        elif _kind(got) != _kind(f.type):
-            raise DatasetError(
-                f"{path}: column '{f.name}' has type {got}, expected a {_kind(f.type)} "
-                f"column ({f.type})"
-            )
-
-
-class Footers:
-    """The parsed Parquet footers of one dataset's files, each read once.
-
-    A footer is what every check and pass of an analysis needs first (schema, key-value metadata,
-    row counts, row-group statistics), and with a large metadata value it costs seconds to read
-    and parse; so a `Dataset` keeps the ones it has read, keyed by path, and hands them on
-    (`pyarrow.parquet.ParquetFile(path, metadata=...)`). An entry is trusted only while the
-    file's size and modification time are those it was read at, so a file rewritten meanwhile
-    is read again; the cache lives as long as the `Dataset`, never across commands.
-    """
-
-    def __init__(self) -> None:
-        self._entries: dict[Path, tuple[tuple[int, int], pq.FileMetaData]] = {}
-
-    def metadata(self, path: Path) -> pq.FileMetaData:
-        """The footer of ``path``; DatasetError in one line if it is not a readable Parquet
-        file."""
-        try:
-            st = path.stat()
-            stamp = (st.st_size, st.st_mtime_ns)
-            hit = self._entries.get(path)
-            if hit is not None and hit[0] == stamp:
-                return hit[1]
-            md = pq.read_metadata(path)
-        except (pa.ArrowInvalid, OSError) as err:
-            first = str(err).splitlines()[0] if str(err) else type(err).__name__
-            raise DatasetError(f"{path}: not a readable Parquet file ({first})") from None
-        self._entries[path] = (stamp, md)
-        return md
-
-    def num_rows(self, path: Path) -> int:
-        return int(self.metadata(path).num_rows)
-
-    def parquet_file(self, path: Path) -> pq.ParquetFile:
-        """``path`` opened for reading row groups, on the footer already read."""
-        return pq.ParquetFile(path, metadata=self.metadata(path))
-
-
-def _read_footer(path: Path, table: str, footers: Footers
-                 ) -> tuple[dict[str, Any], list[str], pq.FileMetaData]:
-    """Check one Parquet file's footer against the contract; return its drumrheo metadata, its
-    column names and the footer."""
-    md = footers.metadata(path)
-    try:
-        schema = md.schema.to_arrow_schema()
-    except (pa.ArrowInvalid, pa.ArrowNotImplementedError, OSError) as err:
-        first = str(err).splitlines()[0] if str(err) else type(err).__name__
-        raise DatasetError(f"{path}: not a readable Parquet file ({first})") from None
-    raw = (schema.metadata or {}).get(METADATA_KEY.encode())
-    if raw is None:
-        raise DatasetError(
-            f"{path}: foreign Parquet file (no '{METADATA_KEY}' key-value metadata)"
-        )
-    try:
-        meta = json.loads(raw)
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        raise DatasetError(f"{path}: '{METADATA_KEY}' metadata is not valid JSON") from None
-    if not isinstance(meta, dict):
-        raise DatasetError(f"{path}: '{METADATA_KEY}' metadata is not a JSON object")
-    version = meta.get("schema_version")
-    if version != SCHEMA_VERSION:
-        raise DatasetError(
-            f"{path}: schema_version {version!r} is not supported (this drumrheo reads "
-            f"{SCHEMA_VERSION})"
-        )
-    missing_meta = [k for k in REQUIRED_METADATA if k not in meta]
-    if missing_meta:
-        raise DatasetError(f"{path}: '{METADATA_KEY}' metadata lacks {', '.join(missing_meta)}")
-    _check_columns(path, table, schema)
-    return meta, list(schema.names), md
 
 
 @dataclass
@@ -424,10 +306,12 @@ def open_dataset(path: str | Path | Dataset, *, footers: Footers | None = None) 
         if not rf.complete:
             continue
         for table, files in rf.files.items():
-            read = [_read_footer(p, table, footers) for p in files]
+            read = [read_footer(p, table, footers) for p in files]
             columns.update((p, names) for p, (_, names, _) in zip(files, read, strict=True))
             first = _check_consistent(key, rf.label, [m for m, _, _ in read], files[0])
             if table == "grains":
+                for p, (_, _, md) in zip(files, read, strict=True):
+                    check_inside(p, md, first)
                 meta[key] = first
     if not meta:
         raise DatasetError(f"{root}: no complete runs (found {len(runs)} run(s), none complete)")

@@ -18,7 +18,8 @@ from pathlib import Path
 from typing import Any
 
 from drumrheo.data.checkpoint import progress_of
-from drumrheo.data.dataset import Footers, _scan_layout, open_dataset
+from drumrheo.data.dataset import _scan_layout, open_dataset
+from drumrheo.data.footers import Footers
 from drumrheo.data.paths import (
     CHECKPOINTS_DIR,
     RPM_DIR,

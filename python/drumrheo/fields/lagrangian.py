@@ -50,7 +50,8 @@ import numpy as np
 import polars as pl
 from scipy.spatial import cKDTree
 
-from drumrheo.data.dataset import Dataset, Footers
+from drumrheo.data.dataset import Dataset
+from drumrheo.data.footers import Footers
 from drumrheo.data.paths import run_of_part
 from drumrheo.errors import ConfigError, DatasetError
 from drumrheo.fields.sums import SpeedInfo
