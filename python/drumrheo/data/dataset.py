@@ -5,8 +5,10 @@ A dataset directory holds three hive-partitioned tables (``grains``, ``contacts`
 ``<table>/rpm=<rpm>/run=<run>/part-<k>.parquet`` and one manifest per run under
 ``runs/rpm=<rpm>/run=<run>.json``. Only runs whose manifest says ``"complete": true`` are
 analysed; the others are skipped with a warning that names them. Every file is checked from its
-footer only (key-value metadata ``drumrheo``, schema version, column names and types), so opening
-a dataset costs a few milliseconds per file and never reads rows.
+footer only (`drumrheo.data.footers`: key-value metadata ``drumrheo``, schema version, column
+names and types, grain centres against the drum radius from the row-group statistics), so opening
+a dataset costs a few milliseconds per file and never reads rows; the footers read are kept in
+``Dataset.footers`` for the passes of the analysis.
 
 The analysis needs nothing but this module's view of the data, so any engine that writes the
 schema can be analysed.
@@ -23,8 +25,8 @@ from typing import Any
 
 import polars as pl
 import pyarrow as pa
-import pyarrow.parquet as pq
 
+from drumrheo.data.footers import Footers, check_inside, read_footer
 from drumrheo.data.paths import (
     RPM_DIR,
     RUN_DIR,
@@ -34,17 +36,7 @@ from drumrheo.data.paths import (
     rpm_label,
     run_label,
 )
-from drumrheo.data.schemas import (
-    ALTERNATIVE_TYPES,
-    EXACT_TYPES,
-    HIVE_SCHEMA,
-    METADATA_KEY,
-    REQUIRED_COLUMNS,
-    REQUIRED_METADATA,
-    SCHEMA_VERSION,
-    SCHEMAS,
-    TABLES,
-)
+from drumrheo.data.schemas import EXACT_TYPES, HIVE_SCHEMA, SCHEMAS, TABLES
 from drumrheo.errors import DatasetError
 
 RunKey = tuple[float, int]
@@ -55,76 +47,6 @@ def _parse_rpm(text: str, where: Path) -> float:
         return float(text)
     except ValueError:
         raise DatasetError(f"{where}: partition 'rpm={text}' is not a number") from None
-
-
-def _kind(dtype: pa.DataType) -> str:
-    if pa.types.is_integer(dtype) or pa.types.is_floating(dtype):
-        return "number"
-    if pa.types.is_string(dtype) or pa.types.is_large_string(dtype):
-        return "text"
-    return str(dtype)
-
-
-def _check_columns(path: Path, table: str, schema: pa.Schema) -> None:
-    """The columns of one file against docs/dataset.md: the required ones present; every known
-    column of the exact type (grains) or of the same kind, number or text (stats, contacts: cast
-    when scanned); columns the contract does not know are allowed and left alone."""
-    names = set(schema.names)
-    twice = sorted({n for n in schema.names if schema.names.count(n) > 1})
-    if twice:
-        raise DatasetError(f"{path}: column '{twice[0]}' appears more than once")
-    missing = [c for c in REQUIRED_COLUMNS[table] if c not in names]
-    if missing:
-        raise DatasetError(
-            f"{path}: foreign Parquet file (a {table} table needs columns {', '.join(missing)})"
-        )
-    for f in SCHEMAS[table]:
-        if f.name not in names:
-            continue
-        got = schema.field(f.name).type
-        if table in EXACT_TYPES:
-            allowed = (f.type, *ALTERNATIVE_TYPES.get((table, f.name), ()))
-            if not any(got.equals(t) for t in allowed):
-                raise DatasetError(
-                    f"{path}: column '{f.name}' has type {got}, expected {f.type}"
-                )
-        elif _kind(got) != _kind(f.type):
-            raise DatasetError(
-                f"{path}: column '{f.name}' has type {got}, expected a {_kind(f.type)} "
-                f"column ({f.type})"
-            )
-
-
-def _read_footer(path: Path, table: str) -> tuple[dict[str, Any], list[str]]:
-    """Check one Parquet file's footer against the contract; return its drumrheo metadata and
-    its column names."""
-    try:
-        schema = pq.read_schema(path)
-    except (pa.ArrowInvalid, OSError) as err:
-        first = str(err).splitlines()[0] if str(err) else type(err).__name__
-        raise DatasetError(f"{path}: not a readable Parquet file ({first})") from None
-    raw = (schema.metadata or {}).get(METADATA_KEY.encode())
-    if raw is None:
-        raise DatasetError(
-            f"{path}: foreign Parquet file (no '{METADATA_KEY}' key-value metadata)"
-        )
-    try:
-        meta = json.loads(raw)
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        raise DatasetError(f"{path}: '{METADATA_KEY}' metadata is not valid JSON") from None
-    if not isinstance(meta, dict):
-        raise DatasetError(f"{path}: '{METADATA_KEY}' metadata is not a JSON object")
-    version = meta.get("schema_version")
-    if version != SCHEMA_VERSION:
-        raise DatasetError(
-            f"{path}: schema_version {version!r} is not supported (this drumrheo reads "
-            f"{SCHEMA_VERSION})"
-        )
-    missing_meta = [k for k in REQUIRED_METADATA if k not in meta]
-    if missing_meta:
-        raise DatasetError(f"{path}: '{METADATA_KEY}' metadata lacks {', '.join(missing_meta)}")
-    _check_columns(path, table, schema)
-    return meta, list(schema.names)
 
 
 @dataclass
@@ -200,11 +122,13 @@ class Dataset:
     """
 
     def __init__(self, root: Path, runs: dict[RunKey, _RunFiles], meta: dict[RunKey, dict],
-                 columns: dict[Path, list[str]] | None = None):
+                 columns: dict[Path, list[str]] | None = None, footers: Footers | None = None):
         self.root = root
         self._runs = runs
         self._meta = meta
         self._columns = columns or {}
+        #: the footers read when the dataset was opened, for every later pass to reuse
+        self.footers = footers or Footers()
         self._warned: set[tuple[str, str]] = set()
 
     # --- runs -------------------------------------------------------------------------------
@@ -248,7 +172,8 @@ class Dataset:
             self.metadata(rpm, run)  # DatasetError naming a run that is not there
         wanted = {(float(r), int(k)) for r, k in keys}
         return Dataset(self.root, {k: v for k, v in self._runs.items() if k in wanted},
-                       {k: v for k, v in self._meta.items() if k in wanted}, self._columns)
+                       {k: v for k, v in self._meta.items() if k in wanted}, self._columns,
+                       self.footers)
 
     def files(self, table: str, rpm: float | None = None) -> list[Path]:
         """The Parquet files of ``table`` over the complete runs (of one speed if given)."""
@@ -343,8 +268,11 @@ def _check_consistent(key: RunKey, label: str, metas: list[dict[str, Any]], wher
     return first
 
 
-def open_dataset(path: str | Path | Dataset) -> Dataset:
-    """Open and check a dataset directory; warn about (and skip) runs that are not complete."""
+def open_dataset(path: str | Path | Dataset, *, footers: Footers | None = None) -> Dataset:
+    """Open and check a dataset directory; warn about (and skip) runs that are not complete.
+
+    ``footers`` (another `Dataset`'s ``footers`` of the same directory) saves reading again the
+    footers of the files that have not changed since."""
     if isinstance(path, Dataset):
         return path
     root = Path(path)
@@ -373,15 +301,18 @@ def open_dataset(path: str | Path | Dataset) -> Dataset:
         )
     meta: dict[RunKey, dict] = {}
     columns: dict[Path, list[str]] = {}
+    footers = footers if footers is not None else Footers()
     for key, rf in sorted(with_grains.items()):
         if not rf.complete:
             continue
         for table, files in rf.files.items():
-            footers = [_read_footer(p, table) for p in files]
-            columns.update((p, names) for p, (_, names) in zip(files, footers, strict=True))
-            first = _check_consistent(key, rf.label, [m for m, _ in footers], files[0])
+            read = [read_footer(p, table, footers) for p in files]
+            columns.update((p, names) for p, (_, names, _) in zip(files, read, strict=True))
+            first = _check_consistent(key, rf.label, [m for m, _, _ in read], files[0])
             if table == "grains":
+                for p, (_, _, md) in zip(files, read, strict=True):
+                    check_inside(p, md, first)
                 meta[key] = first
     if not meta:
         raise DatasetError(f"{root}: no complete runs (found {len(runs)} run(s), none complete)")
-    return Dataset(root, runs, meta, columns)
+    return Dataset(root, runs, meta, columns, footers)
