@@ -185,21 +185,20 @@ impl ProjectedFile {
             .parse_and_finish(&file)
             .map_err(|e| format!("not a readable Parquet file ({e})"))?;
         let schema = meta.file_metadata().schema_descr();
+        let top = schema.root_schema().get_fields();
         let mut leaves = Vec::with_capacity(specs.len());
         for spec in specs {
             let name = spec.name;
-            let top = schema.root_schema().get_fields();
-            let field = top
-                .iter()
-                .find(|f| f.name() == name)
-                .ok_or_else(|| format!("no column '{name}' (a grains table needs it)"))?;
+            if !top.iter().any(|f| f.name() == name) {
+                return Err(format!("no column '{name}' (a grains table needs it)"));
+            }
             let want = spec.kind.name();
-            // a primitive top-level field is the one leaf whose path is its name
+            // a primitive top-level field is the one leaf whose path is its name (a group's
+            // leaves have longer paths)
             let leaf = schema
                 .columns()
                 .iter()
                 .position(|c| c.path().parts() == [name])
-                .filter(|_| field.is_primitive())
                 .ok_or_else(|| format!("column '{name}' is not a flat {want} column"))?;
             let descr = schema.column(leaf);
             if !spec.kind.matches(&descr) {

@@ -36,9 +36,11 @@ impl PageWriter for MemoryPageWriter {
 }
 
 fn lock(buffer: &PageBuffer) -> Result<std::sync::MutexGuard<'_, TrackedWrite<Vec<u8>>>> {
-    buffer
-        .lock()
-        .map_err(|_| ParquetError::General("a column's page buffer was poisoned".into()))
+    buffer.lock().map_err(|_| poisoned())
+}
+
+fn poisoned() -> ParquetError {
+    ParquetError::General("a column's page buffer was poisoned".into())
 }
 
 /// The column encoders of the row group being written, in schema order.
@@ -71,7 +73,7 @@ impl OpenRowGroup {
             let pages = Arc::try_unwrap(buffer)
                 .map_err(|_| ParquetError::General("a closed column kept its pages".into()))?
                 .into_inner()
-                .map_err(|_| ParquetError::General("a column's page buffer was poisoned".into()))?
+                .map_err(|_| poisoned())?
                 .into_inner()?;
             row_group.append_column(&Bytes::from(pages), closed)?;
         }

@@ -3,7 +3,6 @@
 
 use std::fs::{self, File};
 use std::path::{Path, PathBuf};
-
 use std::sync::Arc;
 
 use parquet::errors::ParquetError;
