@@ -5,18 +5,20 @@ on the size).
 
     python benchmarks/analysis.py [--dir /tmp/drumrheo-bench] [--runs 15] [--frames-small 200]
                                   [--frames-large 400] [--repeat 3] [--threads 0]
-                                  [--pandas-runs 2] [--no-polars] [--float-encoding bss|plain]
+                                  [--pandas-runs 2] [--no-polars]
+                                  [--layout recorder[,split-zstd,plain-zstd,snappy]]
 
 Dataset: a paper-sized drum (R = 0.225 m, d = 3.3 mm, 8 384 grains on a jittered triangular
-lattice), random velocities and moments; the two sizes have the same runs (15) and differ in
-frames per run (200 and 400: 25 M and 50 M grain-rows), so that they have the same cells × runs,
-which is what the analysis' memory grows with (its sums are kept per run), and differ only in
-rows. ``--compression zstd`` (the default) writes what the engine's recorder
-writes (rust/run): zstd level 1, BYTE_STREAM_SPLIT and no dictionary for the continuous
-float columns, DELTA_BINARY_PACKED grain ids, row groups of 10 frames, part files of 100 frames;
-``snappy`` is pyarrow's default layout (2 parts per run, row groups of 1 Mi rows), for
-comparison. ``--float-encoding plain`` writes the zstd layout's float columns PLAIN instead of
-BYTE_STREAM_SPLIT (PLAIN is what the parquet crate decodes with a copy), to compare the two.
+lattice, each with its own radius), random velocities and moments; the two sizes have the same
+runs (15) and differ in frames per run (200 and 400: 25 M and 50 M grain-rows), so that they have
+the same cells × runs, which is what the analysis' memory grows with (its sums are kept per run),
+and differ only in rows. ``--layout recorder`` (the default) writes what the engine's recorder
+writes (rust/run/src/records/options.rs, through ``grains_parquet_options``): the per-row floats
+PLAIN and uncompressed, the other columns zstd level 1, DELTA_BINARY_PACKED grain ids, row
+groups of 10 frames, part files of 100 frames. ``split-zstd`` (the recorder's layout before) and
+``plain-zstd`` compress the floats with zstd, BYTE_STREAM_SPLIT or PLAIN; ``snappy`` is pyarrow's
+default layout (2 parts per run, row groups of 1 Mi rows). Several layouts, comma-separated, are
+measured alternately, with their rates as ratios to the first.
 Datasets are written once and kept under ``--dir`` (reused while their manifests exist); the
 measurements read them from the page cache (the machine has the RAM for both).
 
@@ -49,26 +51,31 @@ FRAMES_PER_PART = 100
 FLOAT_COLUMNS = ["radius", "x", "y", "vx", "vy", "omega", "sxx", "sxy", "syx", "syy"]
 
 
-def parquet_layout(compression: str, grains: int, frames: int,
-                   float_encoding: str = "bss") -> tuple[int, dict]:
+#: --layout names: the recorder's (PLAIN uncompressed per-row floats), the recorder's before
+#: (BYTE_STREAM_SPLIT + zstd), PLAIN + zstd, and pyarrow's defaults (snappy).
+LAYOUTS = ("recorder", "split-zstd", "plain-zstd", "snappy")
+
+
+def parquet_layout(layout: str, grains: int, frames: int) -> tuple[int, dict]:
     """(parts per run, pyarrow write options) of a layout."""
-    if compression == "snappy":
-        return 2, {}
-    if compression != "zstd":
-        raise SystemExit(f"--compression: expected zstd or snappy, got {compression!r}")
-    floats = {"bss": "BYTE_STREAM_SPLIT", "plain": "PLAIN"}[float_encoding]
-    dictionary = ["frame", "t", "n_contacts"]
-    return max(1, frames // FRAMES_PER_PART), {
-        "compression_level": 1,
-        "use_dictionary": dictionary,
-        "column_encoding": {"grain": "DELTA_BINARY_PACKED"}
-        | dict.fromkeys(FLOAT_COLUMNS, floats),
-        "row_group_size": FRAMES_PER_ROW_GROUP * grains,
-        "write_statistics": True,
-    }
+    from drumrheo.data.schemas import GRAINS_SCHEMA, grains_parquet_options
+
+    if layout == "snappy":
+        return 2, {"compression": "snappy"}
+    if layout not in LAYOUTS:
+        raise SystemExit(f"--layout: expected one of {', '.join(LAYOUTS)}, got {layout!r}")
+    layout_options = grains_parquet_options(GRAINS_SCHEMA.names)
+    if layout != "recorder":
+        floats = "BYTE_STREAM_SPLIT" if layout == "split-zstd" else "PLAIN"
+        layout_options |= {
+            "compression": "zstd", "compression_level": 1,
+            "column_encoding": {"grain": "DELTA_BINARY_PACKED"}
+            | dict.fromkeys(FLOAT_COLUMNS, floats)}
+    return max(1, frames // FRAMES_PER_PART), layout_options | {
+        "row_group_size": FRAMES_PER_ROW_GROUP * grains}
 
 
-def write(root: Path, runs: int, frames: int, compression: str, float_encoding: str) -> int:
+def write(root: Path, runs: int, frames: int, layout: str) -> int:
     import pyarrow as pa
 
     from drumrheo.data import synthetic as sy
@@ -79,6 +86,8 @@ def write(root: Path, runs: int, frames: int, compression: str, float_encoding: 
     x0, z0 = sy.half_drum_lattice(drum.radius_d, kind="hex", spacing_d=1.0)
     n = len(x0)
     rng = np.random.default_rng(0)
+    # a grain keeps its radius; the engine writes every frame in grain order
+    radius = (rng.uniform(0.4545, 0.5454, n) * drum.mean_diameter).astype(np.float32)
     e = sy.analysis_basis(22.0, sy.omega_of(6.0))
     d = drum.mean_diameter
     rows = 0
@@ -93,7 +102,7 @@ def write(root: Path, runs: int, frames: int, compression: str, float_encoding: 
             "frame": np.repeat(np.arange(frames, dtype=np.uint32), n),
             "t": np.repeat(np.arange(frames) * (10.0 / frames), n),
             "grain": np.tile(np.arange(n, dtype=np.uint32), frames),
-            "radius": (rng.uniform(0.4545, 0.5454, m) * d).astype(np.float32),
+            "radius": np.tile(radius, frames),
             "x": d * (xa * e[0][0] + za * e[1][0]),
             "y": d * (xa * e[0][1] + za * e[1][1]),
             "vx": rng.normal(0, 0.01, m),
@@ -106,7 +115,8 @@ def write(root: Path, runs: int, frames: int, compression: str, float_encoding: 
             "n_contacts": rng.integers(0, 6, m).astype(np.uint16),
         }
         table = pa.Table.from_pydict(cols, schema=GRAINS_SCHEMA)
-        parts, options = parquet_layout(compression, n, frames, float_encoding)
+        parts, options = parquet_layout(layout, n, frames)
+        compression = options.pop("compression")
         sy.write_run(root, drum, 6.0, run, table, n_frames=frames, parts=parts,
                      compression=compression, parquet_options=options)
         rows += m
@@ -242,73 +252,90 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=15)
     ap.add_argument("--frames-small", type=int, default=200)
     ap.add_argument("--frames-large", type=int, default=400)
-    ap.add_argument("--compression", default="zstd", choices=("zstd", "snappy"))
+    ap.add_argument("--layout", default="recorder",
+                    help="comma-separated, measured alternately: " + ", ".join(LAYOUTS)
+                    + " (the first is the one polars and pandas read)")
     ap.add_argument("--repeat", type=int, default=3, help="native measurements per size")
     ap.add_argument("--threads", type=int, default=0, help="native kernel threads (0: all)")
     ap.add_argument("--pandas-runs", type=int, default=2)
     ap.add_argument("--no-polars", action="store_true")
-    ap.add_argument("--float-encoding", default="bss", choices=("bss", "plain"),
-                    help="zstd layout: float columns BYTE_STREAM_SPLIT (the recorder's) or PLAIN")
     ap.add_argument("--child", nargs="*")
     a = ap.parse_args()
     if a.child:
         kind, root, *rest = a.child
         if kind == "write":
-            rows = write(Path(root), int(rest[0]), int(rest[1]), rest[2], rest[3])
+            rows = write(Path(root), int(rest[0]), int(rest[1]), rest[2])
             print(json.dumps({"rows": rows}))
         elif kind == "pandas":
             print(json.dumps(measure_pandas(root, int(rest[0]))))
         else:
             print(json.dumps(measure_fields(root, kind, int(rest[0]))))
         return
-    layout = a.compression + ("-plain" if a.compression == "zstd" and a.float_encoding == "plain"
-                              else "")
-    sizes = {name: (a.dir / f"runs{a.runs}-frames{frames}-{layout}", frames)
-             for name, frames in (("small", a.frames_small), ("large", a.frames_large))}
-    for name, (root, frames) in sizes.items():
+    layouts = a.layout.split(",")
+    for layout in layouts:
+        if layout not in LAYOUTS:
+            raise SystemExit(f"--layout: expected one of {', '.join(LAYOUTS)}, got {layout!r}")
+    sizes = {name: frames for name, frames in (("small", a.frames_small),
+                                                ("large", a.frames_large))}
+    roots = {(name, layout): a.dir / f"runs{a.runs}-frames{frames}-{layout}"
+             for name, frames in sizes.items() for layout in layouts}
+    for (name, layout), root in roots.items():
         t = time.perf_counter()
-        rows = _child(["write", str(root), str(a.runs), str(frames), a.compression,
-                       a.float_encoding])["rows"]
-        print(f"dataset {name}: {root}, {a.runs} runs × {frames} frames, {rows / 1e6:.1f} M "
-              f"grain-rows ({time.perf_counter() - t:.0f} s to write or find)", flush=True)
+        rows = _child(["write", str(root), str(a.runs), str(sizes[name]), layout])["rows"]
+        size = sum(p.stat().st_size for p in (root / "grains").rglob("*.parquet"))
+        print(f"dataset {name} {layout}: {root}, {a.runs} runs × {sizes[name]} frames, "
+              f"{rows / 1e6:.1f} M grain-rows, {size / rows:.1f} B a row "
+              f"({time.perf_counter() - t:.0f} s to write or find)", flush=True)
     threads = a.threads or os.cpu_count()
     print(f"machine: {os.cpu_count()} cores, native kernel on {threads} threads, "
           f"load average {os.getloadavg()[0]:.1f}", flush=True)
     table = {}
-    for name, (root, _) in sizes.items():
-        warm = sum(_read_all(p) for p in sorted(root.rglob("*.parquet")))
-        print(f"{name}: read {warm / 1e9:.1f} GB of Parquet into the page cache", flush=True)
-        runs_native = [_child(["native", str(root), str(a.threads)]) for _ in range(a.repeat)]
-        for r in runs_native:
-            print(f"  native {name}: {r['rows'] / 1e6:.1f} M rows in {r['seconds']:.2f} s = "
-                  f"{r['rows_per_s'] / 1e6:.1f} M rows/s, {r['cpu_ns_per_row']:.0f} ns CPU a row "
-                  f"(decode + kernel: {_split(r)}), peak RSS {r['peak_rss_mb']:.0f} MB, "
-                  f"load {r['load_before']:.1f}", flush=True)
-        native = sorted(runs_native, key=lambda r: r["rows_per_s"])[len(runs_native) // 2]
-        native["rows_per_s_all"] = [r["rows_per_s"] for r in runs_native]
-        native["peak_rss_mb"] = max(r["peak_rss_mb"] for r in runs_native)
-        polars = None
+    for name in sizes:
+        for layout in layouts:
+            root = roots[name, layout]
+            warm = sum(_read_all(p) for p in sorted(root.rglob("*.parquet")))
+            print(f"{name} {layout}: read {warm / 1e9:.1f} GB of Parquet into the page cache",
+                  flush=True)
+        runs_native: dict[str, list[dict]] = {layout: [] for layout in layouts}
+        # alternated, so that a change of load hits every layout alike
+        for _ in range(a.repeat):
+            for layout in layouts:
+                r = _child(["native", str(roots[name, layout]), str(a.threads)])
+                runs_native[layout].append(r)
+                print(f"  native {name} {layout}: {r['rows'] / 1e6:.1f} M rows in "
+                      f"{r['seconds']:.2f} s = {r['rows_per_s'] / 1e6:.1f} M rows/s, "
+                      f"{r['cpu_ns_per_row']:.0f} ns CPU a row (decode + kernel: {_split(r)}), "
+                      f"peak RSS {r['peak_rss_mb']:.0f} MB, load {r['load_before']:.1f}",
+                      flush=True)
+        for layout, runs in runs_native.items():
+            native = sorted(runs, key=lambda r: r["rows_per_s"])[len(runs) // 2]
+            native["rows_per_s_all"] = [r["rows_per_s"] for r in runs]
+            native["peak_rss_mb"] = max(r["peak_rss_mb"] for r in runs)
+            table[name, layout] = [native, None]
         if not a.no_polars:
-            polars = _child(["polars", str(root), "0"])
-            print(f"  polars {name}: {polars['rows'] / 1e6:.1f} M rows in "
+            polars = _child(["polars", str(roots[name, layouts[0]]), "0"])
+            print(f"  polars {name} {layouts[0]}: {polars['rows'] / 1e6:.1f} M rows in "
                   f"{polars['seconds']:.2f} s = {polars['rows_per_s'] / 1e6:.2f} M rows/s, "
                   f"{polars['cpu_ns_per_row']:.0f} ns CPU a row, peak RSS "
                   f"{polars['peak_rss_mb']:.0f} MB, load {polars['load_before']:.1f}", flush=True)
-        table[name] = (native, polars)
-    pandas = _child(["pandas", str(sizes["small"][0]), str(a.pandas_runs)])
+            table[name, layouts[0]][1] = polars
+    pandas = _child(["pandas", str(roots["small", layouts[0]]), str(a.pandas_runs)])
     print(f"  pandas {a.pandas_runs} runs: {pandas['rows'] / 1e6:.1f} M rows in "
           f"{pandas['seconds']:.2f} s = {pandas['rows_per_s'] / 1e6:.2f} M rows/s, peak RSS "
           f"{pandas['peak_rss_mb']:.0f} MB, load {pandas['load_before']:.1f}", flush=True)
-    print("\nsize   M rows  native M rows/s (median; all)   polars   pandas  native/polars  "
-          "native/pandas  peak RSS native / polars MB")
-    for name, (native, polars) in table.items():
+    first = {name: table[name, layouts[0]][0]["rows_per_s"] for name in sizes}
+    print("\nsize   layout      M rows  native M rows/s (median; all)   polars   pandas  "
+          f"native/polars  native/pandas  /{layouts[0]}  peak RSS native / polars MB")
+    for (name, layout), (native, polars) in table.items():
         all_ = ", ".join(f"{v / 1e6:.1f}" for v in native["rows_per_s_all"])
         p_rate = f"{polars['rows_per_s'] / 1e6:6.2f}" if polars else "     -"
         p_ratio = f"{native['rows_per_s'] / polars['rows_per_s']:13.1f}" if polars else " " * 13
         p_rss = f"{polars['peak_rss_mb']:.0f}" if polars else "-"
-        print(f"{name:6s} {native['rows'] / 1e6:6.1f}  {native['rows_per_s'] / 1e6:6.1f} "
-              f"({all_:17s})   {p_rate}   {pandas['rows_per_s'] / 1e6:6.2f}  {p_ratio}  "
+        print(f"{name:6s} {layout:10s} {native['rows'] / 1e6:6.1f}  "
+              f"{native['rows_per_s'] / 1e6:6.1f} ({all_:17s})   {p_rate}   "
+              f"{pandas['rows_per_s'] / 1e6:6.2f}  {p_ratio}  "
               f"{native['rows_per_s'] / pandas['rows_per_s']:13.1f}  "
+              f"{native['rows_per_s'] / first[name]:9.2f}  "
               f"{native['peak_rss_mb']:.0f} / {p_rss}")
 
 

@@ -30,7 +30,7 @@ def _write(root: Path, runs: int, frames: int) -> int:
     assert spec is not None and spec.loader is not None
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    return int(mod.write(root, runs, frames, "zstd", "bss"))
+    return int(mod.write(root, runs, frames, "recorder"))
 
 
 def main() -> None:

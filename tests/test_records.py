@@ -24,7 +24,7 @@ import pytest
 import drumrheo
 from drumrheo.config import load_config, run_seed, steps_per_frame
 from drumrheo.data.paths import checkpoint_path, manifest_path, part_name, run_dir
-from drumrheo.data.schemas import SCHEMAS
+from drumrheo.data.schemas import SCHEMAS, grains_parquet_options
 from drumrheo.errors import ConfigError, DatasetError
 from drumrheo.sim.runner import prepare_output, run_one
 
@@ -75,10 +75,34 @@ def test_schema_names_and_types(recorded: tuple[Path, dict[str, Any], dict]) -> 
             got = [(fld.name, fld.type) for fld in schema]
             want = [(fld.name, fld.type) for fld in SCHEMAS[name]]
             assert got == want, f
-        # zstd everywhere, as the recorder promises.
+        # zstd for the frame column, as the recorder promises.
         meta = pq.ParquetFile(files[0]).metadata
         assert meta.row_group(0).column(0).compression == "ZSTD"
     assert not list(out.rglob("*.tmp"))
+
+
+def _layout(path: Path) -> dict[str, tuple[str, set[str]]]:
+    """Column -> (compression, data encodings) of row group 0 (levels' RLE left out: pyarrow's
+    columns are nullable, the recorder's required)."""
+    rg = pq.ParquetFile(path).metadata.row_group(0)
+    return {rg.column(k).path_in_schema: (rg.column(k).compression,
+                                          set(rg.column(k).encodings) - {"RLE"})
+            for k in range(rg.num_columns)}
+
+
+def test_python_writes_grains_as_the_recorder(recorded: tuple[Path, dict[str, Any], dict],
+                                              tmp_path: Path) -> None:
+    """An imported dataset is laid out like a recorded one (grains_parquet_options mirrors
+    rust/run/src/records/options.rs), so that it analyses as fast."""
+    out, _, _ = recorded
+    recorded_file = sorted((out / "grains").rglob("*.parquet"))[0]
+    table = pq.read_table(recorded_file)
+    mine = tmp_path / "grains.parquet"
+    pq.write_table(table, mine, **grains_parquet_options(table.column_names))
+    got, want = _layout(mine), _layout(recorded_file)
+    assert got == want
+    assert want["x"] == ("UNCOMPRESSED", {"PLAIN"})
+    assert want["radius"] == ("ZSTD", {"PLAIN"})
 
 
 def test_frames_count_and_spacing(recorded: tuple[Path, dict[str, Any], dict]) -> None:

@@ -8,6 +8,9 @@ tests/test_records.py checks that what it writes matches `SCHEMAS`.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+from typing import Any
+
 import polars as pl
 import pyarrow as pa
 
@@ -107,3 +110,28 @@ REQUIRED_METADATA = (
 
 #: Types of the hive partition columns as polars reads them back.
 HIVE_SCHEMA = {"rpm": pl.Float64, "run": pl.Int64}
+
+
+#: Grains columns stored PLAIN and uncompressed (the analysis kernel decodes them on every pass,
+#: and a copy is the cheapest decode), the rest zstd level 1 (radius repeats every frame).
+GRAINS_UNCOMPRESSED = ("x", "y", "vx", "vy", "omega", "sxx", "sxy", "syx", "syy")
+#: Grains columns dictionary-encoded: few distinct values per row group.
+GRAINS_DICTIONARY = ("frame", "t", "n_contacts")
+
+
+def grains_parquet_options(columns: Iterable[str]) -> dict[str, Any]:
+    """pyarrow ``write_table`` options that store a grains table the way the recorder does
+    (rust/run/src/records/options.rs, which says why), for the grains files written from Python
+    (imports, synthetic datasets); tests/test_records.py checks a recorded file against them."""
+    columns = list(columns)
+    codec = {c: "none" if c in GRAINS_UNCOMPRESSED else "zstd" for c in columns}
+    encoding = {c: "PLAIN" for c in columns if c in (*GRAINS_UNCOMPRESSED, "radius")}
+    if "grain" in columns:
+        encoding["grain"] = "DELTA_BINARY_PACKED"
+    return {
+        "compression": codec,
+        "compression_level": {c: 1 for c, v in codec.items() if v == "zstd"},
+        "use_dictionary": [c for c in columns if c in GRAINS_DICTIONARY],
+        "column_encoding": encoding,
+        "write_statistics": True,
+    }

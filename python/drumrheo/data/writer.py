@@ -30,7 +30,13 @@ import pyarrow.parquet as pq
 
 from drumrheo.data.manifest import write_atomic
 from drumrheo.data.paths import manifest_path, part_name, rpm_label, run_dir, run_label
-from drumrheo.data.schemas import METADATA_KEY, REQUIRED_COLUMNS, SCHEMA_VERSION, SCHEMAS
+from drumrheo.data.schemas import (
+    METADATA_KEY,
+    REQUIRED_COLUMNS,
+    SCHEMA_VERSION,
+    SCHEMAS,
+    grains_parquet_options,
+)
 from drumrheo.errors import ConfigError, DatasetError
 
 #: Frames per part file, as the engine writes them (protocol.frames_per_part).
@@ -215,9 +221,12 @@ class RunWriter:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".tmp")
         meta = {METADATA_KEY: json.dumps(self.meta, sort_keys=True)}
+        # grains as the recorder lays them out, so that an import analyses as fast
+        options = (grains_parquet_options(data.column_names) if table == "grains"
+                   else {"compression": "zstd"})
         try:
-            pq.write_table(data.replace_schema_metadata(meta), tmp, compression="zstd",
-                           row_group_size=max(1, data.num_rows))
+            pq.write_table(data.replace_schema_metadata(meta), tmp,
+                           row_group_size=max(1, data.num_rows), **options)
         except OSError as err:
             raise DatasetError(f"{path}: cannot write ({err.strerror or err})") from None
         tmp.replace(path)

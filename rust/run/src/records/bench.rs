@@ -8,7 +8,7 @@ use std::time::Instant;
 use parquet::file::properties::EnabledStatistics;
 
 use super::fixtures::{Contacts, Frame, META};
-use super::options::Tuning;
+use super::options::{FloatLayout, Tuning};
 use super::{ParquetSink, Table};
 
 /// On-CPU time of this thread, s: unlike wall time, barely moved by other processes on a
@@ -67,13 +67,18 @@ fn bench_grain_frame() {
     #[rustfmt::skip]
     let variants = [
         ("chosen", c),
-        ("zstd 3", Tuning { zstd_level: Some(3), ..c }),
-        ("zstd -1", Tuning { zstd_level: Some(-1), ..c }),
+        ("split zstd 1", Tuning { grains_floats: FloatLayout::SplitCompressed, ..c }),
+        ("plain zstd 1", Tuning { grains_floats: FloatLayout::PlainCompressed, ..c }),
+        ("split zstd 3", Tuning {
+            zstd_level: Some(3), grains_floats: FloatLayout::SplitCompressed, ..c
+        }),
+        ("split zstd -1", Tuning {
+            zstd_level: Some(-1), grains_floats: FloatLayout::SplitCompressed, ..c
+        }),
         ("uncompressed", Tuning { zstd_level: None, ..c }),
-        ("plain", Tuning { float_byte_stream_split: false, ..c }),
-        ("plain zstd 3", Tuning { zstd_level: Some(3), float_byte_stream_split: false, ..c }),
         ("dict+plain zstd 3", Tuning {
-            zstd_level: Some(3), float_dictionary: true, float_byte_stream_split: false, ..c
+            zstd_level: Some(3), float_dictionary: true,
+            grains_floats: FloatLayout::PlainCompressed, ..c
         }),
         ("page statistics", Tuning { statistics: EnabledStatistics::Page, ..c }),
         ("no statistics", Tuning { statistics: EnabledStatistics::None, ..c }),

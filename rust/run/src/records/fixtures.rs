@@ -4,7 +4,7 @@
 use std::fs::{self, File};
 use std::path::{Path, PathBuf};
 
-use parquet::basic::Repetition;
+use parquet::basic::{Compression, Encoding, Repetition};
 use parquet::column::reader::get_typed_column_reader;
 use parquet::data_type::{DataType as ParquetType, DoubleType, Int32Type};
 use parquet::file::reader::{FileReader, SerializedFileReader};
@@ -254,6 +254,23 @@ impl ReadBack {
             assert_eq!(records, rows, "column {name}, row group {g}");
         }
         out
+    }
+
+    /// Compression and encodings of column `name` in every row group (all alike).
+    pub(super) fn layout(&self, name: &str) -> (Compression, Vec<Encoding>) {
+        let layouts: Vec<_> = (0..self.row_groups)
+            .map(|g| {
+                let row_group = self.reader.metadata().row_group(g);
+                let chunk = row_group
+                    .columns()
+                    .iter()
+                    .find(|c| c.column_descr().name() == name)
+                    .unwrap_or_else(|| panic!("no column {name}"));
+                (chunk.compression(), chunk.encodings().collect::<Vec<_>>())
+            })
+            .collect();
+        assert!(layouts.windows(2).all(|w| w[0] == w[1]), "column {name}");
+        layouts.into_iter().next().unwrap()
     }
 
     pub(super) fn f64s(&self, name: &str) -> Vec<f64> {

@@ -283,3 +283,52 @@ fn sink_can_move_to_a_writer_thread() {
     fn is_send<T: Send>() {}
     is_send::<ParquetSink>();
 }
+
+/// The chosen layouts (records/options.rs): the grains' per-row floats PLAIN and uncompressed
+/// (the analysis kernel decodes them with a copy), radius zstd, contacts byte-stream-split zstd.
+#[test]
+fn float_columns_have_the_chosen_layouts() {
+    use parquet::basic::{Compression, Encoding, ZstdLevel};
+    let zstd = Compression::ZSTD(ZstdLevel::try_new(1).unwrap());
+    let dir = tempfile::tempdir().unwrap();
+    let grains = dir.path().join("grains.parquet");
+    let mut sink = ParquetSink::create(&grains, Table::Grains, META, 2).unwrap();
+    for k in 0..3 {
+        let f = Frame::drum(500, k);
+        sink.write_grains(k as u32, 0.1 * k as f64, &f.cols())
+            .unwrap();
+    }
+    sink.finish().unwrap();
+    let back = ReadBack::open(&grains);
+    for name in ["x", "y", "vx", "vy", "omega", "sxx", "sxy", "syx", "syy"] {
+        let (codec, encodings) = back.layout(name);
+        assert_eq!(codec, Compression::UNCOMPRESSED, "{name}");
+        assert!(
+            encodings.contains(&Encoding::PLAIN),
+            "{name}: {encodings:?}"
+        );
+        assert!(!encodings.contains(&Encoding::BYTE_STREAM_SPLIT), "{name}");
+        assert!(!encodings.contains(&Encoding::RLE_DICTIONARY), "{name}");
+    }
+    let (codec, encodings) = back.layout("radius");
+    assert_eq!(codec, zstd);
+    assert!(!encodings.contains(&Encoding::BYTE_STREAM_SPLIT));
+    assert_eq!(back.layout("grain").1, vec![Encoding::DELTA_BINARY_PACKED]);
+
+    let contacts = dir.path().join("contacts.parquet");
+    let mut sink = ParquetSink::create(&contacts, Table::Contacts, META, 2).unwrap();
+    for k in 0..3 {
+        sink.write_contacts(k, &Contacts::random(800, 500, k.into()).cols())
+            .unwrap();
+    }
+    sink.finish().unwrap();
+    let back = ReadBack::open(&contacts);
+    for name in ["cx", "cy", "nx", "ny", "gap", "rn", "rt"] {
+        let (codec, encodings) = back.layout(name);
+        assert_eq!(codec, zstd, "{name}");
+        assert!(
+            encodings.contains(&Encoding::BYTE_STREAM_SPLIT),
+            "{name}: {encodings:?}"
+        );
+    }
+}
