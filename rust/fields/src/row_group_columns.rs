@@ -1,11 +1,15 @@
 //! Reading the projected numeric columns of one Parquet row group, in chunks of rows, into
 //! reusable buffers: the input side of the analysis kernel (`field_sums`).
 //!
-//! The parquet crate does the reading: its page reader over a plain `File` (page headers,
-//! decompression) and its typed column readers (every encoding and page version it knows, the
-//! definition levels) decode straight into this module's buffers. No memory map: a file that
-//! another process truncates while it is read then gives a read error, where a mapped page
-//! beyond the new end would raise SIGBUS, which cannot be caught.
+//! The parquet crate does the reading: its page reader (page headers, decompression) and its
+//! typed column readers (every encoding and page version it knows, the definition levels)
+//! decode straight into this module's buffers. What this module adds is the I/O under the page
+//! reader: each column chunk is read with one seek and one read into a buffer reused from row
+//! group to row group (`ChunkBytes`), where the crate's reader over a `File` reopens the file,
+//! seeks and reads every page into a fresh zero-filled buffer (the memset and the page faults
+//! of fresh memory were ~8 % of the analysis' CPU). No memory map: a file that another process
+//! truncates while it is read then gives a read error, where a mapped page beyond the new end
+//! would raise SIGBUS, which cannot be caught.
 //!
 //! Why column readers rather than the arrow record batch reader: they fill buffers that live
 //! as long as the work item, where record batches are fresh arrays for every batch, and the
@@ -19,14 +23,19 @@
 //! Nulls are refused (the grains schema has none): a file with a null in a needed column is
 //! reported, never silently skipped. Errors name the column and row group, never a panic.
 
+use std::cell::RefCell;
 use std::fs::File;
+use std::io::{Read, Seek, SeekFrom};
 use std::path::Path;
 use std::sync::Arc;
 
+use bytes::{Buf, Bytes};
 use parquet::basic::{ConvertedType, LogicalType, Type as PhysicalType};
 use parquet::column::reader::{get_column_reader, get_typed_column_reader, ColumnReaderImpl};
 use parquet::data_type::{DataType as ParquetType, DoubleType, FloatType, Int32Type};
-use parquet::file::metadata::{ParquetMetaData, ParquetMetaDataReader};
+use parquet::errors::ParquetError;
+use parquet::file::metadata::{ColumnChunkMetaData, ParquetMetaData, ParquetMetaDataReader};
+use parquet::file::reader::{ChunkReader, Length};
 use parquet::file::serialized_reader::SerializedPageReader;
 use parquet::schema::types::ColumnDescriptor;
 
@@ -232,15 +241,21 @@ impl ProjectedFile {
         let rg = self.meta.row_group(row_group);
         let rows = usize::try_from(rg.num_rows())
             .map_err(|_| format!("row group {row_group}: negative row count"))?;
-        let file = Arc::new(
-            file.try_clone()
-                .map_err(|e| format!("cannot reopen ({e})"))?,
-        );
+        let file_len = file
+            .metadata()
+            .map_err(|e| format!("cannot stat ({e})"))?
+            .len();
+        let mut file = file;
         let mut columns = Vec::with_capacity(self.specs.len());
         for (spec, &leaf) in self.specs.iter().zip(&self.leaves) {
+            let at = |e: &dyn std::fmt::Display| {
+                format!("column '{}', row group {row_group}: {e}", spec.name)
+            };
             let chunk_meta = rg.column(leaf);
-            let pages = SerializedPageReader::new(Arc::clone(&file), chunk_meta, rows, None)
-                .map_err(|e| format!("column '{}', row group {row_group}: {e}", spec.name))?;
+            let bytes =
+                Arc::new(ChunkBytes::read(&mut file, file_len, chunk_meta).map_err(|e| at(&e))?);
+            let pages = SerializedPageReader::new(Arc::clone(&bytes), chunk_meta, rows, None)
+                .map_err(|e| at(&e))?;
             let descr = chunk_meta.column_descr_ptr();
             let max_def = descr.max_def_level();
             let reader = get_column_reader(descr, Box::new(pages));
@@ -253,6 +268,7 @@ impl ProjectedFile {
                 spec: *spec,
                 row_group,
                 reader,
+                bytes,
                 levels: (max_def > 0).then(Vec::new),
             });
         }
@@ -270,7 +286,108 @@ impl ProjectedFile {
         for column in &mut columns {
             column.expect_end()?;
         }
+        for column in columns {
+            let Column { reader, bytes, .. } = column;
+            // the page reader holds the other reference to the chunk's bytes
+            drop(reader);
+            if let Ok(bytes) = Arc::try_unwrap(bytes) {
+                bytes.give_back();
+            }
+        }
         Ok(())
+    }
+}
+
+thread_local! {
+    /// Buffers of column chunks read on this thread, for the next row group's.
+    static CHUNK_BUFFERS: RefCell<Vec<Vec<u8>>> = const { RefCell::new(Vec::new()) };
+}
+
+/// The bytes of one column chunk (read whole: the pass reads every page of it), addressed by
+/// file offset, which is how the page reader asks for them.
+struct ChunkBytes {
+    start: u64,
+    data: Bytes,
+}
+
+impl ChunkBytes {
+    /// Reads the chunk `meta` describes from `file` (of `file_len` bytes), into a buffer of
+    /// this thread's pool.
+    fn read(file: &mut &File, file_len: u64, meta: &ColumnChunkMetaData) -> Result<Self, String> {
+        // `byte_range` asserts these are not negative; a damaged footer must give an error
+        let start = meta
+            .dictionary_page_offset()
+            .unwrap_or_else(|| meta.data_page_offset());
+        let (start, len) = match (
+            u64::try_from(start),
+            usize::try_from(meta.compressed_size()),
+        ) {
+            (Ok(start), Ok(len)) => (start, len),
+            _ => return Err("negative column chunk offset or size in the footer".into()),
+        };
+        if start.saturating_add(len as u64) > file_len {
+            return Err(format!(
+                "column chunk of {len} bytes at offset {start} ends beyond the file's \
+                 {file_len} bytes (truncated?)"
+            ));
+        }
+        let mut buf = CHUNK_BUFFERS
+            .with_borrow_mut(|pool| pool.pop())
+            .unwrap_or_default();
+        // zero-fills only what this buffer has never held
+        buf.resize(len, 0);
+        file.seek(SeekFrom::Start(start))
+            .and_then(|_| file.read_exact(&mut buf))
+            .map_err(|e| format!("cannot read {len} bytes at offset {start} ({e})"))?;
+        Ok(ChunkBytes {
+            start,
+            data: Bytes::from(buf),
+        })
+    }
+
+    /// Returns the buffer to the pool, if nothing else holds a slice of it.
+    fn give_back(self) {
+        if let Ok(buf) = self.data.try_into_mut() {
+            CHUNK_BUFFERS.with_borrow_mut(|pool| pool.push(buf.into()));
+        }
+    }
+
+    /// `data` from file offset `start`, `len` bytes (`None`: to the end).
+    fn slice(&self, start: u64, len: Option<usize>) -> parquet::errors::Result<Bytes> {
+        let from = start
+            .checked_sub(self.start)
+            .and_then(|k| usize::try_from(k).ok())
+            .filter(|&k| k <= self.data.len());
+        let to = from.and_then(|k| match len {
+            Some(len) => k.checked_add(len).filter(|&e| e <= self.data.len()),
+            None => Some(self.data.len()),
+        });
+        match (from, to) {
+            (Some(from), Some(to)) => Ok(self.data.slice(from..to)),
+            _ => Err(ParquetError::EOF(format!(
+                "page at offset {start} outside its column chunk ({} bytes at {})",
+                self.data.len(),
+                self.start
+            ))),
+        }
+    }
+}
+
+impl Length for ChunkBytes {
+    fn len(&self) -> u64 {
+        self.start + self.data.len() as u64
+    }
+}
+
+impl ChunkReader for ChunkBytes {
+    type T = bytes::buf::Reader<Bytes>;
+
+    fn get_read(&self, start: u64) -> parquet::errors::Result<Self::T> {
+        Ok(self.slice(start, None)?.reader())
+    }
+
+    fn get_bytes(&self, start: u64, length: usize) -> parquet::errors::Result<Bytes> {
+        self.slice(start, Some(length))
     }
 }
 
@@ -286,6 +403,8 @@ struct Column {
     spec: ColumnSpec,
     row_group: usize,
     reader: Reader,
+    /// what `reader` reads from
+    bytes: Arc<ChunkBytes>,
     /// definition levels of a nullable column (the crate needs them to count nulls)
     levels: Option<Vec<i16>>,
 }
