@@ -63,6 +63,28 @@ impl<const N: usize> DenseGrid<N> {
         (i - self.i0) as usize * self.nj + (j - self.j0) as usize
     }
 
+    /// Asks the CPU to bring cell (i, j)'s slots into its cache, (i, j) inside the box. The
+    /// row kernels visit cells at random (grains in id order are spread over the bed), so a
+    /// cell's slots are usually far from the core; asking a few rows ahead hides that wait.
+    #[inline(always)]
+    pub fn prefetch(&self, i: i32, j: i32) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+            let size = std::mem::size_of::<[f64; N]>();
+            let first = self
+                .cells
+                .as_ptr()
+                .wrapping_add(self.index(i, j))
+                .cast::<i8>();
+            // the cache lines the slots touch (a cell need not start on a line)
+            for offset in (0..size).step_by(64).chain([size - 1]) {
+                // SAFETY: a prefetch only hints the cache; it never faults, whatever the address
+                unsafe { _mm_prefetch::<_MM_HINT_T0>(first.wrapping_add(offset)) };
+            }
+        }
+    }
+
     /// The slots of every cell of the box, i-major (see `index`).
     pub fn cells_mut(&mut self) -> &mut [[f64; N]] {
         &mut self.cells

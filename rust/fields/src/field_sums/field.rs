@@ -161,6 +161,10 @@ struct Sums<'a> {
     om: f64,
 }
 
+/// Rows ahead whose cell the scatter asks the cache for: about as many as the cache misses a
+/// row's arithmetic can overlap.
+pub(crate) const PREFETCH_AHEAD: usize = 8;
+
 /// Adds every row's sums (and, if EXACT, its overlap primitives) into its cell, in one visit
 /// of the cell: the additions scatter at random into a grid of ~1.6 MB, which costs more than
 /// the arithmetic.
@@ -176,6 +180,9 @@ fn scatter<const EXACT: bool>(
     let (vx, vy, om) = (&rows.vx[..n], &rows.vy[..n], rows.om);
     let [sxx, sxy, syx, syy] = rows.s.map(|c| &c[..n]);
     for k in 0..n {
+        if k + PREFETCH_AHEAD < n {
+            grid.prefetch(ci[k + PREFETCH_AHEAD], cj[k + PREFETCH_AHEAD]);
+        }
         let c = grid.index(ci[k], cj[k]);
         let sl = &mut grid.cells_mut()[c];
         let (xk, yk, vxk, vyk) = (x[k], y[k], vx[k], vy[k]);
