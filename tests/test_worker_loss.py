@@ -33,7 +33,7 @@ from drumrheo.data.paths import checkpoint_path, manifest_path, run_dir, run_lab
 from drumrheo.sim.ensemble import simulate
 from test_campaign import real_cluster
 
-# ~100 s on an idle 2-core machine (three clusters started); in the default suite, which is
+# ~2 min on a quiet 2-core machine (three clusters started); in the default suite, which is
 # what CI runs, because the issue asks for this fault to be covered there
 pytestmark = pytest.mark.timeout(600)
 
