@@ -18,7 +18,7 @@ def test_partial_toml_merges_onto_the_preset_like_a_dict(tmp_path: Path) -> None
     from_dict = load_config({"preset": "paper", "drum": {"rpm": [2.0]}, "protocol": {"runs": 3}})
     assert from_toml == from_dict
     paper = load_config("paper")
-    # the rest is the paper preset's (7183 disks, rust/presets/paper.toml)
+    # the rest is the paper preset's (7183 disks, rust/run/src/presets/paper.toml)
     assert from_toml["grains"] == paper["grains"] and from_toml["grains"]["n"] == 7183
     assert from_toml["drum"]["rpm"] == [2.0] and from_toml["protocol"]["runs"] == 3
 

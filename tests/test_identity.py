@@ -52,7 +52,7 @@ def test_prepare_output_accepts_another_checkpoint_interval(tmp_path: Path) -> N
 
 
 def test_the_engine_defines_the_identity() -> None:
-    """One definition: drumrheo.sim.identity asks the engine (rust/run/src/config.rs)."""
+    """One definition: drumrheo.sim.identity asks the engine (rust/run/src/config/mod.rs)."""
     from drumrheo import _core
 
     config = load_config("quick")

@@ -1,6 +1,6 @@
 """Campaign identity: which resolved configs may share one dataset directory.
 
-The definition is the engine's, `campaign_identity` in rust/run/src/config.rs (through
+The definition is the engine's, `campaign_identity` in rust/run/src/config/mod.rs (through
 ``drumrheo._core.campaign_identity``): the same function decides here whether a config fits
 ``DIR/config.toml`` (`drumrheo.sim.runner.prepare_output`) and, in the engine, whether a
 checkpoint belongs to a run (it stores the identity and adds the run's rpm, run index, seed and

@@ -2,7 +2,8 @@
 
 use pyo3::prelude::*;
 
-use drumrheo_run::config::{run_seed, PRESETS};
+use drumrheo_run::config::PRESETS;
+use drumrheo_run::seeds::run_seed;
 use drumrheo_run::DrumConfig;
 
 use crate::Result;

@@ -14,6 +14,7 @@ pub mod error;
 pub mod packing;
 pub mod protocol;
 pub mod records;
+pub mod seeds;
 pub mod state_file;
 
 pub use config::DrumConfig;

@@ -11,8 +11,9 @@ use rand_pcg::Pcg64Mcg;
 use drumrheo_engine::grains::GrainSet;
 use drumrheo_engine::World;
 
-use crate::config::{engine_params, rng_from_seed, DrumConfig};
+use crate::config::{engine_params, DrumConfig};
 use crate::error::{Error, Result};
+use crate::seeds::rng_from_seed;
 
 fn uniform(rng: &mut Pcg64Mcg) -> f64 {
     (rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)

@@ -200,7 +200,7 @@ mod tests {
         let len = u64::from_le_bytes(bytes[head..head + 8].try_into().unwrap()) as usize;
         // Spliced as text: a `Pcg64Mcg` state is a u128, which a `serde_json::Value` cannot hold.
         let header = std::str::from_utf8(&bytes[head + 8..head + 8 + len]).unwrap();
-        let rng = serde_json::to_string(&crate::config::rng_from_seed(7)).unwrap();
+        let rng = serde_json::to_string(&crate::seeds::rng_from_seed(7)).unwrap();
         let json = format!("{{\"rng\":{rng},{}", &header[1..]).into_bytes();
         let mut out = bytes[..head].to_vec();
         out.extend_from_slice(&(json.len() as u64).to_le_bytes());

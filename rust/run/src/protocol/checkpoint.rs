@@ -6,7 +6,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::plan::{Phase, RunSpec};
+use super::plan::{run_steps, Phase, RunSpec};
 use super::position::Position;
 use crate::config::{campaign_identity, DrumConfig};
 use crate::error::{Error, Result};
@@ -159,8 +159,12 @@ pub fn checkpoint_progress(path: &Path) -> Result<CheckpointProgress> {
     } else {
         pos.settle.steps
     };
-    let steps_total =
-        settle_steps + plan.transient_steps + plan.n_frames as u64 * plan.steps_per_frame;
+    let steps_total = run_steps(
+        settle_steps,
+        plan.transient_steps,
+        plan.n_frames,
+        plan.steps_per_frame,
+    );
     let step = pos.settling.steps + pos.transient.steps + pos.recording.steps;
     let t = &pos.timings;
     let wall_s = t.settling_s + t.transient_s + t.recording_s + t.checkpoint_s;

@@ -132,8 +132,19 @@ impl Plan {
         } else {
             pos.settle.steps
         };
-        settle + self.transient_steps + self.n_frames as u64 * self.steps_per_frame
+        run_steps(
+            settle,
+            self.transient_steps,
+            self.n_frames,
+            self.steps_per_frame,
+        )
     }
+}
+
+/// Steps of a whole run: the settle's (its cap while it still runs), the transient's and the
+/// recording's. One formula for the progress a run reports and the one read from its checkpoint.
+pub(super) fn run_steps(settle: u64, transient: u64, n_frames: u32, steps_per_frame: u64) -> u64 {
+    settle + transient + u64::from(n_frames) * steps_per_frame
 }
 
 /// The `drumrheo` key-value metadata of every file of a run (docs/dataset.md).

@@ -37,11 +37,11 @@ pub(super) fn entries(dir: &Path) -> Vec<String> {
     v
 }
 
-/// Deterministic test data from the run crate's own generator (`config::rng_from_seed`).
+/// Deterministic test data from the run crate's own generator (`seeds::rng_from_seed`).
 pub(super) struct Rng(Pcg64Mcg);
 impl Rng {
     pub(super) fn new(seed: u64) -> Self {
-        Rng(crate::config::rng_from_seed(seed))
+        Rng(crate::seeds::rng_from_seed(seed))
     }
     pub(super) fn next_u64(&mut self) -> u64 {
         self.0.next_u64()

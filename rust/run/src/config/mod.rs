@@ -11,6 +11,8 @@ use std::f64::consts::PI;
 
 use crate::error::{Error, Result};
 
+mod validate;
+
 /// A configuration error: one line naming the field, the value and the allowed range.
 fn bad(field: &str, value: impl std::fmt::Display, allowed: &str) -> Error {
     Error::bad_field(field, value, allowed)
@@ -174,8 +176,8 @@ impl Default for ProtocolSection {
 pub const MAX_GRAINS: u32 = 10_000_000;
 
 pub const PRESETS: &[(&str, &str)] = &[
-    ("paper", include_str!("presets/paper.toml")),
-    ("quick", include_str!("presets/quick.toml")),
+    ("paper", include_str!("../presets/paper.toml")),
+    ("quick", include_str!("../presets/quick.toml")),
 ];
 
 impl DrumConfig {
@@ -283,212 +285,6 @@ impl DrumConfig {
         self.validate()?;
         Ok(self)
     }
-
-    pub fn validate(&self) -> Result<()> {
-        let finite = |field: &str, v: f64| {
-            if v.is_finite() {
-                Ok(())
-            } else {
-                Err(bad(field, v, "a finite number"))
-            }
-        };
-        let positive = |field: &str, v: f64| {
-            finite(field, v)?;
-            if v > 0.0 {
-                Ok(())
-            } else {
-                Err(bad(field, v, "> 0"))
-            }
-        };
-        let unit = |field: &str, v: f64| {
-            finite(field, v)?;
-            if (0.0..=1.0).contains(&v) {
-                Ok(())
-            } else {
-                Err(bad(field, v, "in [0, 1]"))
-            }
-        };
-        let non_negative = |field: &str, v: f64| {
-            finite(field, v)?;
-            if v >= 0.0 {
-                Ok(())
-            } else {
-                Err(bad(field, v, ">= 0"))
-            }
-        };
-        let g = &self.grains;
-        positive("drum.radius", self.drum.radius)?;
-        if self.drum.rpm.is_empty() {
-            return Err(bad("drum.rpm", "[]", "at least one speed"));
-        }
-        for &rpm in &self.drum.rpm {
-            finite("drum.rpm", rpm)?;
-            if rpm == 0.0 {
-                return Err(bad(
-                    "drum.rpm",
-                    rpm,
-                    "non-zero (the protocol records one turn)",
-                ));
-            }
-        }
-        positive("grains.d_min", g.d_min)?;
-        positive("grains.d_max", g.d_max)?;
-        if g.d_min > g.d_max {
-            return Err(bad(
-                "grains.d_min",
-                g.d_min,
-                &format!("<= grains.d_max = {}", g.d_max),
-            ));
-        }
-        if g.d_max >= self.drum.radius {
-            return Err(bad(
-                "grains.d_max",
-                g.d_max,
-                &format!("< drum.radius = {}", self.drum.radius),
-            ));
-        }
-        positive("grains.density", g.density)?;
-        match (g.n, g.fill) {
-            (Some(_), Some(_)) => {
-                return Err(Error::config(
-                    "grains.n",
-                    "grains.n and grains.fill: give one of them, not both",
-                ));
-            }
-            (None, None) => {
-                return Err(Error::config(
-                    "grains.n",
-                    "grains.n: missing (or give grains.fill)",
-                ));
-            }
-            (Some(n), None) => {
-                if n < 1 {
-                    return Err(bad("grains.n", n, ">= 1"));
-                }
-            }
-            (None, Some(fill)) => {
-                finite("grains.fill", fill)?;
-                if !(fill > 0.0 && fill < 1.0) {
-                    return Err(bad("grains.fill", fill, "0 < fill < 1"));
-                }
-            }
-        }
-        // Random loose placement cannot reach beyond ~0.8 of the drum's area.
-        let fill = self.fill_fraction();
-        if fill >= 0.8 {
-            let field = if g.n.is_some() {
-                "grains.n"
-            } else {
-                "grains.fill"
-            };
-            let value =
-                g.n.map(|n| n.to_string())
-                    .unwrap_or_else(|| format!("{:?}", g.fill));
-            return Err(bad(
-                field,
-                value,
-                &format!("a fill fraction < 0.8 of the drum area (this one: {fill:.3})"),
-            ));
-        }
-        if self.n_grains() > MAX_GRAINS {
-            let field = if g.n.is_some() {
-                "grains.n"
-            } else {
-                "grains.fill"
-            };
-            let value = format!(
-                "{} ({} disks)",
-                g.n.map_or(g.fill.unwrap_or(0.0), f64::from),
-                self.n_grains()
-            );
-            return Err(bad(field, value, &format!("at most {MAX_GRAINS} disks")));
-        }
-        crate::packing::check_fits(self)?;
-        let c = &self.contact;
-        unit("contact.e_n", c.e_n)?;
-        unit("contact.e_n_wall", c.e_n_wall)?;
-        unit("contact.e_t", c.e_t)?;
-        non_negative("contact.mu", c.mu)?;
-        non_negative("contact.mu_wall", c.mu_wall)?;
-        let s = &self.solver;
-        positive("solver.dt", s.dt)?;
-        let d = self.mean_diameter();
-        let fastest = self.drum.rpm.iter().fold(0.0f64, |m, r| m.max(r.abs()));
-        let wall_step = Self::omega(fastest) * self.drum.radius * s.dt;
-        if wall_step >= 0.1 * d {
-            return Err(bad(
-                "solver.dt",
-                s.dt,
-                &format!(
-                    "ΩR·dt < 0.1 d: at {fastest} rpm dt < {:.3e} s",
-                    0.1 * d / (Self::omega(fastest) * self.drum.radius)
-                ),
-            ));
-        }
-        finite("solver.theta", s.theta)?;
-        if !(s.theta > 0.0 && s.theta <= 1.0) {
-            return Err(bad("solver.theta", s.theta, "in (0, 1]"));
-        }
-        positive("solver.tol", s.tol)?;
-        if s.check_every < 1 {
-            return Err(bad("solver.check_every", s.check_every, ">= 1"));
-        }
-        if s.max_checks < 1 {
-            return Err(bad("solver.max_checks", s.max_checks, ">= 1"));
-        }
-        finite("solver.relaxation", s.relaxation)?;
-        if !(s.relaxation > 0.0 && s.relaxation <= 2.0) {
-            return Err(bad("solver.relaxation", s.relaxation, "in (0, 2]"));
-        }
-        non_negative("solver.alert_d", s.alert_d)?;
-        if s.alert_d > 1.0 {
-            return Err(bad("solver.alert_d", s.alert_d, "in [0, 1] mean diameters"));
-        }
-        if !(1..=256).contains(&s.threads) {
-            return Err(bad("solver.threads", s.threads, "1 to 256"));
-        }
-        positive("solver.max_speed", s.max_speed)?;
-        if Activation::from_name(&s.activation).is_none() {
-            return Err(bad(
-                "solver.activation",
-                format!("{:?}", s.activation),
-                "\"predicted_gap\" or \"gap_term\"",
-            ));
-        }
-        let p = &self.protocol;
-        if p.runs < 1 {
-            return Err(bad("protocol.runs", p.runs, ">= 1"));
-        }
-        if p.n_frames < 1 {
-            return Err(bad("protocol.n_frames", p.n_frames, ">= 1"));
-        }
-        non_negative("protocol.transient_turns", p.transient_turns)?;
-        positive("protocol.settle_ke", p.settle_ke)?;
-        non_negative("protocol.settle_min_s", p.settle_min_s)?;
-        positive("protocol.settle_max_s", p.settle_max_s)?;
-        if p.settle_max_s < p.settle_min_s {
-            return Err(bad(
-                "protocol.settle_max_s",
-                p.settle_max_s,
-                &format!(">= protocol.settle_min_s = {}", p.settle_min_s),
-            ));
-        }
-        positive("protocol.checkpoint_s", p.checkpoint_s)?;
-        if p.frames_per_row_group < 1 {
-            return Err(bad(
-                "protocol.frames_per_row_group",
-                p.frames_per_row_group,
-                ">= 1",
-            ));
-        }
-        if p.frames_per_part < 1 {
-            return Err(bad("protocol.frames_per_part", p.frames_per_part, ">= 1"));
-        }
-        for &rpm in &self.drum.rpm {
-            self.steps_per_frame(rpm)?;
-        }
-        Ok(())
-    }
 }
 
 /// Fields of a resolved config that two runs of one campaign may differ in: `drum.rpm` and
@@ -551,28 +347,6 @@ pub fn engine_params(c: &DrumConfig) -> EngineParams {
     }
 }
 
-/// SplitMix64's finaliser: spreads every input bit over the output (seeds that differ in one
-/// bit must give unrelated streams; the MCG generator ignores its state's lowest bit).
-pub fn mix64(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
-/// A generator state from a seed (128 bits, all seed bits mixed in).
-pub fn rng_from_seed(seed: u64) -> rand_pcg::Pcg64Mcg {
-    let hi = mix64(seed) as u128;
-    let lo = mix64(seed ^ 0x5851_F42D_4C95_7F2D) as u128;
-    rand_pcg::Pcg64Mcg::new(hi << 64 | lo)
-}
-
-/// The seed of run `run` at `rpm`, from the campaign's base seed: independent of which worker
-/// or in which order runs are computed (SplitMix64 finaliser over the three inputs).
-pub fn run_seed(base: u64, rpm: f64, run: u32) -> u64 {
-    mix64(mix64(mix64(base) ^ rpm.to_bits()) ^ run as u64)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -629,15 +403,6 @@ mod tests {
         let c = DrumConfig::preset("paper").unwrap();
         assert_eq!(DrumConfig::from_toml(&c.to_toml()).unwrap(), c);
         assert_eq!(DrumConfig::from_json(&c.to_json()).unwrap(), c);
-    }
-
-    #[test]
-    fn run_seeds_differ() {
-        let a = run_seed(1, 6.0, 0);
-        assert_ne!(a, run_seed(1, 6.0, 1));
-        assert_ne!(a, run_seed(1, 2.0, 0));
-        assert_ne!(a, run_seed(2, 6.0, 0));
-        assert_eq!(a, run_seed(1, 6.0, 0));
     }
 
     #[test]
