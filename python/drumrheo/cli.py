@@ -77,6 +77,10 @@ def _build_parser() -> argparse.ArgumentParser:
                      help="bootstrap resamples of the runs for the fits' intervals (default 100)")
     ana.add_argument("--no-lagrangian", action="store_true",
                      help="skip the Lagrangian pass (deformation_lagrangian, d2min are NaN)")
+    ana.add_argument("--cg", metavar="KERNEL:W",
+                     help="also kernel coarse-graining, gauss:W or lucy:W (W in mean diameters): "
+                     "fields_cg.parquet and the scale-independence study; needs the contacts "
+                     "table (drumrheo simulate --contacts)")
 
     fig = sub.add_parser("figures", help="figures 1-8 and report.html from analysis results")
     fig.add_argument("results", type=Path)
@@ -190,7 +194,7 @@ def _run(args: argparse.Namespace) -> int:
         results = analyze(
             args.dataset, args.out, cell=args.cell, strain_rate_convention=args.convention,
             n_boot=N_BOOT if args.n_boot is None else args.n_boot, speeds=args.rpm,
-            lagrangian=not args.no_lagrangian,
+            lagrangian=not args.no_lagrangian, cg=args.cg,
         )
         print(f"results written to {results}")
         return 0

@@ -137,6 +137,48 @@ def nonlocal_section(fits: dict[str, Any]) -> str:
             f"<table>{head}{''.join(rows)}</table>")
 
 
+def _span(entry: dict[str, Any]) -> str:
+    lo, hi = entry.get("plateau_d"), entry.get("plateau_until_d")
+    return "none" if lo is None else f"{lo:g}–{hi:g} d"
+
+
+def scale_section(fits: dict[str, Any], figure: Path | None) -> str:
+    """Kernel coarse-graining and scale independence (fits.json ``coarse_graining``)."""
+    head = ("<tr><th>rpm</th><th>kernel</th><th>step (d)</th><th>cells</th><th>P</th>"
+            "<th>|τ|/P</th><th>I</th><th>ν</th><th>δθ</th><th>largest</th></tr>")
+    rows, notes = [], []
+    for key, f in fits.items():
+        cg = f.get("coarse_graining")
+        if not cg:
+            continue
+        for what, entry in ((cg["kernel"], cg), ("cells", cg.get("cells") or {})):
+            for st in entry.get("steps", []):
+                rows.append("<tr>" + "".join(f"<td>{c}</td>" for c in (
+                    html.escape(key), html.escape(what), f"{st['from_d']:g} → {st['to_d']:g}",
+                    st.get("n_cells"), *(_fmt(st.get(q), 2) for q in
+                                         ("P", "mu", "I", "nu", "dtheta", "max")))) + "</tr>")
+            each = ", ".join(f"{q}: {_span(s)}"
+                             for q, s in (entry.get("by_quantity") or {}).items())
+            notes.append(f"<li>{html.escape(key)} rpm, {html.escape(what)}: plateau of every "
+                         f"field {_span(entry)}; of each: {html.escape(each)}</li>")
+    if not rows:
+        return ("<p>(no kernel coarse-graining: <code>drumrheo analyze --cg gauss:1.0</code> "
+                "on a dataset recorded with <code>--contacts</code>)</p>")
+    return ("<p>The fields above are averages over cells. The kernel coarse-graining of "
+            "Goldhirsch (2010) and Weinhart et al. (2012) replaces the cell by a smooth kernel "
+            "of width w (standard deviation, in d) and spreads each contact's stress along the "
+            "line between the two centres instead of lumping it on the grains, so that "
+            "∇·σ balances the contact forces exactly (docs/physics.md §4). If the fields "
+            "describe a continuum, they do not depend on w over a range of widths — the "
+            "plateau; outside it, w is too small (grain-scale noise) or too large (it smooths "
+            "the gradients of the flow itself). Each row is the median change of a field at "
+            "x = 0 from one width to the next, |ln ratio| for P, |τ|/P, I, ν and "
+            "|Δδθ|/90°; the plateau is where every field changes by at most the tolerance "
+            "(figure 9).</p>"
+            f"<table>{head}{''.join(rows)}</table><ul>{''.join(notes)}</ul>"
+            + (_embed(figure) if figure is not None else ""))
+
+
 def _embed(p: Path) -> str:
     data = base64.b64encode(p.read_bytes()).decode()
     return (f'<figure><img alt="{html.escape(p.stem)}" src="data:image/png;base64,{data}">'
@@ -152,7 +194,8 @@ def health_section(health: Path | None) -> str:
             "steps, largest overlap.</p>" + _embed(health))
 
 
-def write_report(r: Results, figures: list[Path], health: Path | None = None) -> Path:
+def write_report(r: Results, figures: list[Path], health: Path | None = None,
+                 scale: Path | None = None) -> Path:
     summary = r.summary
     info = summary.get("dataset")
     dataset_text = format_info(info) if info else "(no summary.json)"
@@ -179,6 +222,8 @@ Intervals are 95 % bootstrap intervals over runs.</p>
 {transient_section(r.fits)}
 <h2>Nonlocal test: granular fluidity in the creep layer</h2>
 {nonlocal_section(r.fits)}
+<h2>Scale independence: kernel coarse-graining</h2>
+{scale_section(r.fits, scale)}
 <h2>Figures</h2>
 {''.join(imgs)}
 <h2>Run health</h2>

@@ -5,6 +5,8 @@ written and loaded back.
 RESULTS/fields.parquet     one row per speed × cell, `drumrheo` metadata (GrainScaleFields.write)
 RESULTS/profiles.parquet   the x = 0 column of cells
 RESULTS/fits.json          one entry per speed (keys "6", "2.5", …)
+RESULTS/fields_cg.parquet  kernel coarse-grained fields (`drumrheo analyze --cg`), same columns
+RESULTS/profiles_cg.parquet  x = 0 profiles of the scale-independence study (with --cg)
 RESULTS/summary.json       dataset info, config, fields metadata, timings
 RESULTS/figures/*.png      figures 1–8, and the tables behind them (CSV)
 RESULTS/report.html        one self-contained file
@@ -28,6 +30,8 @@ from drumrheo.errors import DatasetError
 FIELDS_FILE = "fields.parquet"
 PROFILES_FILE = "profiles.parquet"
 FITS_FILE = "fits.json"
+FIELDS_CG_FILE = "fields_cg.parquet"
+PROFILES_CG_FILE = "profiles_cg.parquet"
 SUMMARY_FILE = "summary.json"
 FIGURES_DIR = "figures"
 REPORT_FILE = "report.html"

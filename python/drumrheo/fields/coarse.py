@@ -1,0 +1,383 @@
+"""Kernel coarse-graining (docs/physics.md §4, "Kernel coarse-graining"): the Goldhirsch (2010) /
+Weinhart et al. (2012) fields, beside the exact disk–cell overlap of the Eulerian fields.
+
+Every field is a kernel-weighted sum evaluated at the centres of the cells of the analysis frame
+(the grid of `drumrheo.fields.tensors`, side ``cell`` d): density, momentum and momentum flux
+from the grain centres, Σ q_i φ(r − x_i); the contact moment of each contact spread along its
+branch vector, Σ_c ℓ_c ⊗ f_c ∫₀¹ φ(r − A_c − s ℓ_c) ds (A → B = A + ℓ: centre to centre for two
+grains, centre to contact point for a wall; `drumrheo.fields.kernels`). The sums are kept in
+the units of the cell sums (each weight is φ c², the kernel times the cell area, so that a
+grain's weights add up to ≈ 1 like its one cell), which lets `drumrheo.fields.tensors.derive`
+turn them into u, σ = σᶜ + σᵏ, P, |τ|, γ̇, I, μ, δθ exactly as it does for the cells; ν is
+Σ π r² φ (areas in d²).
+
+Streaming: each run's grains and contacts are read one row group at a time and cut into chunks
+of at most ``CHUNK_ENTRIES`` (row, cell) weights, scattered onto the grid as one sparse
+matrix–matrix product; memory is the grid plus one chunk, never the rows. Several kernels share
+one read of the rows (the scale-independence study).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+from scipy import sparse
+
+from drumrheo.data.dataset import Dataset
+from drumrheo.data.paths import rpm_label, run_of_part
+from drumrheo.errors import DatasetError
+from drumrheo.fields.kernels import Kernel
+from drumrheo.fields.sums import OVERLAP_COLUMNS, SpeedInfo
+from drumrheo.fields.tensors import FIELD_COLUMNS, derive
+
+#: Per-cell sums of the pass. As SUM_COLUMNS (lab ``_lab`` and drum-frame momentum, drum-frame
+#: flux ``m_u?_u?``, contact moment ``s_ab`` = Σ ℓ_a f_b), plus what the momentum balance needs:
+#: the lab-frame momentum flux ``mv_*`` and the walls' force on the grains at the contact points
+#: ``b_x``, ``b_z`` (the boundary force density of Weinhart et al. 2012).
+CG_SUMS = ("n", "m", "m_ux", "m_uz", "m_ux_lab", "m_uz_lab", "m_ux_ux", "m_ux_uz", "m_uz_uz",
+           "mv_xx", "mv_xz", "mv_zz", "s_xx", "s_xz", "s_zx", "s_zz", "area", "b_x", "b_z")
+CONTACT_COLUMNS = ("frame", "i", "j", "cx", "cy", "nx", "ny", "gap", "rn", "rt")
+#: Largest number of (row, cell) weights held at once.
+CHUNK_ENTRIES = 1 << 21
+
+
+@dataclass
+class CGGrid:
+    """Dense sums on the cells (ix, iz), |ix|, |iz| ≤ half, flattened to
+    (ix + half)·side + iz + half."""
+
+    cell: float
+    half: int
+    sums: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for k in CG_SUMS:
+            self.sums.setdefault(k, np.zeros(self.size))
+
+    @property
+    def side(self) -> int:
+        return 2 * self.half + 1
+
+    @property
+    def size(self) -> int:
+        return self.side * self.side
+
+    def index(self, ix: np.ndarray, iz: np.ndarray) -> np.ndarray:
+        h = self.half
+        if ix.size and (np.abs(ix).max() > h or np.abs(iz).max() > h):
+            raise DatasetError(f"grain or contact beyond {h * self.cell:g} d of the drum centre "
+                               "(positions must be centred on the drum)")
+        return (ix + h) * self.side + (iz + h)
+
+    def scatter(self, idx: np.ndarray, wts: np.ndarray, q: dict[str, np.ndarray]) -> None:
+        """sums[k] += Σ_rows wts[row, :] q[k][row] at idx[row, :], for every k in q."""
+        rows, per = idx.shape
+        mat = sparse.csr_matrix((wts.ravel(), idx.ravel(), np.arange(0, rows * per + 1, per)),
+                                shape=(rows, self.size))
+        names = list(q)
+        out = mat.T @ np.column_stack([q[k] for k in names])
+        for col, k in enumerate(names):
+            self.sums[k] += out[:, col]
+
+    def grid2d(self, name: str) -> np.ndarray:
+        return self.sums[name].reshape(self.side, self.side)
+
+
+def _axis(grid: CGGrid, centre: np.ndarray, reach: float, cols: tuple[int, int] | None
+          ) -> np.ndarray:
+    """Cell indices along one axis around ``centre`` (d): the 2k + 1 within ``reach``, or the
+    fixed range ``cols`` (absolute indices, the same for every row)."""
+    if cols is not None:
+        span = np.arange(cols[0], cols[1] + 1)
+        return np.broadcast_to(span, (len(centre), span.size))
+    k = math.ceil(reach / grid.cell)
+    return np.rint(centre / grid.cell).astype(np.int64)[:, None] + np.arange(-k, k + 1)
+
+
+def _flat(grid: CGGrid, ix: np.ndarray, iz: np.ndarray) -> np.ndarray:
+    grid.index(ix[:, [0, -1]].ravel(), iz[:, [0, -1]].ravel())  # bounds: the extremes suffice
+    flat = ((ix + grid.half) * grid.side)[:, :, None] + (iz + grid.half)[:, None, :]
+    return flat.reshape(len(ix), -1)
+
+
+def _near(x: np.ndarray, reach: float, cell: float, cols: tuple[int, int] | None) -> np.ndarray:
+    """The rows that reach a cell of the column range ``cols`` (all rows without one)."""
+    if cols is None:
+        return np.ones(x.shape, dtype=bool)
+    return (x >= cols[0] * cell - reach) & (x <= cols[1] * cell + reach)
+
+
+def _chunks(n: int, per_row: int) -> Iterator[slice]:
+    step = max(1, CHUNK_ENTRIES // max(per_row, 1))
+    for s in range(0, n, step):
+        yield slice(s, min(n, s + step))
+
+
+def add_points(grid: CGGrid, kernel: Kernel, x: np.ndarray, z: np.ndarray,
+               q: dict[str, np.ndarray], cols: tuple[int, int] | None = None) -> None:
+    """Σ q φ(r − x_i) c² on the grid, points (x, z) in d; only on the cells ix ∈ ``cols`` when
+    given (the x = 0 columns of the scale study)."""
+    reach, c = kernel.support, grid.cell
+    sel = _near(x, reach, c, cols)
+    x, z = x[sel], z[sel]
+    q = {k: v[sel] for k, v in q.items()}
+    nx = cols[1] - cols[0] + 1 if cols is not None else 2 * math.ceil(reach / c) + 1
+    per = nx * (2 * math.ceil(reach / c) + 1)
+    for sl in _chunks(len(x), per):
+        ix, iz = _axis(grid, x[sl], reach, cols), _axis(grid, z[sl], reach, None)
+        dx, dz = ix * c - x[sl, None], iz * c - z[sl, None]
+        if kernel.kind == "gauss":  # separable: one outer product per row
+            wts = kernel.axis_factor(dx)[:, :, None] * kernel.axis_factor(dz)[:, None, :]
+        else:
+            wts = kernel.value(dx[:, :, None] ** 2 + dz[:, None, :] ** 2)
+        grid.scatter(_flat(grid, ix, iz), wts.reshape(len(ix), -1) * c * c,
+                     {k: v[sl] for k, v in q.items()})
+
+
+def add_segments(grid: CGGrid, kernel: Kernel, ax: np.ndarray, az: np.ndarray, bx: np.ndarray,
+                 bz: np.ndarray, q: dict[str, np.ndarray], cols: tuple[int, int] | None = None
+                 ) -> None:
+    """Σ q ∫₀¹ φ(r − A − s(B − A)) ds c² on the grid, segments A → B in d (``cols`` as in
+    :func:`add_points`)."""
+    if not len(ax):
+        return
+    c = grid.cell
+    mx, mz = 0.5 * (ax + bx), 0.5 * (az + bz)
+    # the stencil around the midpoint covers the support around every point of the segment
+    reach = kernel.support + 0.5 * float(np.max(np.maximum(np.abs(bx - ax), np.abs(bz - az))))
+    sel = _near(mx, reach, c, cols)
+    ax, az, bx, bz, mx, mz = ax[sel], az[sel], bx[sel], bz[sel], mx[sel], mz[sel]
+    q = {k: v[sel] for k, v in q.items()}
+    nx = cols[1] - cols[0] + 1 if cols is not None else 2 * math.ceil(reach / c) + 1
+    per = nx * (2 * math.ceil(reach / c) + 1)
+    for sl in _chunks(len(ax), per):
+        ix, iz = _axis(grid, mx[sl], reach, cols), _axis(grid, mz[sl], reach, None)
+        n = len(ix)
+        gx = np.broadcast_to((ix * c)[:, :, None], (n, ix.shape[1], iz.shape[1])).reshape(n, -1)
+        gz = np.broadcast_to((iz * c)[:, None, :], (n, ix.shape[1], iz.shape[1])).reshape(n, -1)
+        wts = kernel.line_mean(ax[sl, None], az[sl, None], bx[sl, None], bz[sl, None], gx, gz)
+        grid.scatter(_flat(grid, ix, iz), wts * c * c, {k: v[sl] for k, v in q.items()})
+
+
+def _row_groups(files: Sequence[Path], ds: Dataset, columns: Sequence[str]
+                ) -> Iterator[dict[str, np.ndarray]]:
+    for path in files:
+        pf = ds.footers.parquet_file(path)
+        names = pf.schema_arrow.names
+        missing = [c for c in columns if c not in names]
+        if missing:
+            raise DatasetError(f"{path}: lacks column(s) {', '.join(missing)} (kernel "
+                               "coarse-graining needs them)")
+        for g in range(pf.num_row_groups):
+            t = pf.read_row_group(g, columns=list(columns))
+            yield {c: t.column(c).to_numpy() for c in columns}
+
+
+def _radii(files: Sequence[Path], ds: Dataset) -> np.ndarray:
+    """Radius (d-independent, m) by grain id, from a run's first frame (ids: the `grain` column,
+    or the row order of a frame)."""
+    pf = ds.footers.parquet_file(files[0])
+    has_id = "grain" in pf.schema_arrow.names
+    t = pf.read_row_group(0, columns=["frame", "radius"] + (["grain"] if has_id else []))
+    frame = t.column("frame").to_numpy()
+    first = frame == frame[0]
+    r = t.column("radius").to_numpy()[first].astype(np.float64)
+    ids = t.column("grain").to_numpy()[first].astype(np.int64) if has_id else np.arange(r.size)
+    out = np.full(int(ids.max()) + 1, np.nan)
+    out[ids] = r
+    return out
+
+
+@dataclass
+class CGPass:
+    """The grids of one speed, one per kernel, and what the pass read."""
+
+    info: SpeedInfo
+    cell: float
+    grids: dict[Kernel, CGGrid]
+    n_frames: float
+    grain_rows: int = 0
+    contact_rows: int = 0
+    seconds: float = 0.0
+
+
+def speed_pass(ds: Dataset, info: SpeedInfo, kernels: Sequence[Kernel], cell: float,
+               progress: Callable[[str], None] | None = None,
+               columns: Mapping[Kernel, tuple[int, int] | None] | None = None) -> CGPass:
+    """Stream every run of one speed into the grids of ``kernels`` (one read of the rows);
+    ``columns[kernel]`` restricts a kernel's grid to the cells ix ∈ [lo, hi] (default: every
+    cell)."""
+    cols = {k: (columns or {}).get(k) for k in kernels}
+    t0 = time.perf_counter()
+    d = info.mean_diameter
+    e_x, e_z = info.basis()
+    omega = info.omega
+    widest = max(k.support for k in kernels)
+    pad = math.ceil((widest + 2.0 * info.max_radius_d) / cell) + 2
+    half = math.ceil((info.drum_radius / d + info.max_radius_d) / cell) + pad
+    grids = {k: CGGrid(cell, half) for k in kernels}
+    n_grid = CGGrid(cell, half)  # the centre counts, as the cells' n (no kernel)
+    grains_files = ds.files("grains", info.rpm)
+    contact_files = ds.files("contacts", info.rpm)
+    grain_rows = contact_rows = 0
+    for run in info.runs:
+        mine = [f for f in grains_files if run_of_part(f) == run]
+        theirs = [f for f in contact_files if run_of_part(f) == run]
+        if not theirs:
+            raise DatasetError(_no_contacts(ds, info.rpm, run))
+        if progress is not None:
+            progress(f"rpm={rpm_label(info.rpm)} run={run}: coarse-graining "
+                     f"({', '.join(k.label for k in kernels)})")
+        for chunk in _row_groups(mine, ds, ("radius", "x", "y", "vx", "vy")):
+            r = chunk["radius"].astype(np.float64)
+            x, y = chunk["x"], chunk["y"]
+            vx, vy = chunk["vx"], chunk["vy"]
+            wx, wy = vx + omega * y, vy - omega * x  # drum frame, docs/physics.md §4
+            px = (x * e_x[0] + y * e_x[1]) / d
+            pz = (x * e_z[0] + y * e_z[1]) / d
+            m = info.density * math.pi * r * r
+            ux, uz = wx * e_x[0] + wy * e_x[1], wx * e_z[0] + wy * e_z[1]
+            lx, lz = vx * e_x[0] + vy * e_x[1], vx * e_z[0] + vy * e_z[1]
+            q = {"m": m, "m_ux": m * ux, "m_uz": m * uz, "m_ux_lab": m * lx, "m_uz_lab": m * lz,
+                 "m_ux_ux": m * ux * ux, "m_ux_uz": m * ux * uz, "m_uz_uz": m * uz * uz,
+                 "mv_xx": m * lx * lx, "mv_xz": m * lx * lz, "mv_zz": m * lz * lz,
+                 "area": math.pi * r * r / (d * d)}
+            own = n_grid.index(np.floor(px / cell + 0.5).astype(np.int64),
+                               np.floor(pz / cell + 0.5).astype(np.int64))
+            n_grid.sums["n"] += np.bincount(own, minlength=n_grid.size)
+            for k, g in grids.items():
+                add_points(g, k, px, pz, q, cols[k])
+            grain_rows += r.size
+        radius = _radii(mine, ds)
+        for chunk in _row_groups(theirs, ds, CONTACT_COLUMNS):
+            contact_rows += chunk["frame"].size
+            rn, rt = chunk["rn"].astype(np.float64), chunk["rt"].astype(np.float64)
+            keep = (rn != 0) | (rt != 0)
+            i, j = chunk["i"].astype(np.int64)[keep], chunk["j"].astype(np.int64)[keep]
+            if i.size and (i.min() < 0 or i.max() >= radius.size or j.max() >= radius.size
+                           or np.isnan(radius[i]).any()):
+                raise DatasetError(f"{theirs[0].parent}: a contact names a grain id that is "
+                                   "not in the run's grains table")
+            nx, ny = chunk["nx"][keep].astype(np.float64), chunk["ny"][keep].astype(np.float64)
+            cx, cy = chunk["cx"][keep].astype(np.float64), chunk["cy"][keep].astype(np.float64)
+            gap = chunk["gap"][keep].astype(np.float64)
+            rn, rt = rn[keep], rt[keep]
+            # the centres at the predicted configuration, where the contact was solved (§2.2):
+            # x̃_i = c + r_i n; x̃_j = c − (r_j + g) n; a wall's end of the segment is c itself
+            ri = radius[i]
+            rj = np.where(j >= 0, radius[np.maximum(j, 0)] + gap, 0.0)
+            a_x, a_y = cx + ri * nx, cy + ri * ny
+            b_x, b_y = cx - rj * nx, cy - rj * ny
+            f_x, f_y = rn * nx - rt * ny, rn * ny + rt * nx  # on i, t = (−n_y, n_x)
+            l_x, l_y = b_x - a_x, b_y - a_y  # ℓ = x̃_j − x̃_i (or c − x̃_i), m
+            lxa, lza = l_x * e_x[0] + l_y * e_x[1], l_x * e_z[0] + l_y * e_z[1]
+            fxa, fza = f_x * e_x[0] + f_y * e_x[1], f_x * e_z[0] + f_y * e_z[1]
+            q = {"s_xx": lxa * fxa, "s_xz": lxa * fza, "s_zx": lza * fxa, "s_zz": lza * fza}
+            ax_d = (a_x * e_x[0] + a_y * e_x[1]) / d
+            az_d = (a_x * e_z[0] + a_y * e_z[1]) / d
+            wall = j < 0
+            c_x = (cx[wall] * e_x[0] + cy[wall] * e_x[1]) / d
+            c_z = (cx[wall] * e_z[0] + cy[wall] * e_z[1]) / d
+            for k, g in grids.items():
+                add_segments(g, k, ax_d, az_d, ax_d + lxa / d, az_d + lza / d, q, cols[k])
+                add_points(g, k, c_x, c_z, {"b_x": fxa[wall], "b_z": fza[wall]}, cols[k])
+    for g in grids.values():
+        g.sums["n"] = n_grid.sums["n"].copy()
+    return CGPass(info, cell, grids, float(info.n_frames), grain_rows, contact_rows,
+                  time.perf_counter() - t0)
+
+
+def _derive_grid(p: CGPass, kernel: Kernel, convention: str, nu_min: float,
+                 min_samples: float) -> dict[str, np.ndarray]:
+    g = p.grids[kernel]
+    grid = {k: g.grid2d(k) for k in CG_SUMS}
+    for k in OVERLAP_COLUMNS:  # no overlaps to spread: ν is Σ π r² φ already
+        grid[k] = np.zeros_like(grid["m"])
+    return derive(grid, p.n_frames, p.info, p.cell, convention=convention, nu_min=nu_min,
+                  min_samples=min_samples)
+
+
+def cg_table(p: CGPass, kernel: Kernel, *, convention: str = "study", nu_min: float = 0.1,
+             min_samples: float = 1) -> pl.DataFrame:
+    """The fields of ``kernel`` on the cells, the columns of fields.parquet's Eulerian part
+    (docs/dataset.md), for the cells whose centre is inside the drum (+ half a cell) and that
+    hold a grain centre or some volume fraction."""
+    f = _derive_grid(p, kernel, convention, nu_min, min_samples)
+    g = p.grids[kernel]
+    o = np.arange(-g.half, g.half + 1)
+    ix, iz = np.meshgrid(o, o, indexing="ij")
+    inside = np.hypot(ix, iz) * p.cell <= p.info.drum_radius / p.info.mean_diameter + 0.5 * p.cell
+    keep = inside & ((f["n_samples"] > 0) | (f["nu"] > 1e-9))
+    cols: dict[str, Any] = {
+        "rpm": np.full(int(keep.sum()), p.info.rpm),
+        "ix": ix[keep].astype(np.int32), "iz": iz[keep].astype(np.int32),
+        "x_d": ix[keep] * p.cell, "z_d": iz[keep] * p.cell,
+        "n_samples": f["n_samples"][keep].astype(np.int64),
+    }
+    for name in FIELD_COLUMNS[6:]:
+        cols[name] = f[name][keep].astype(float)
+    return pl.DataFrame(cols).select(FIELD_COLUMNS)
+
+
+def momentum_balance(p: CGPass, kernel: Kernel) -> dict[str, np.ndarray]:
+    """The terms of the steady momentum balance ∇·σ + ρg + b = ρ Du/Dt = ∇·(ρ u u) on the grid,
+    in the lab frame (the flow is steady there) and analysis-frame components, N/m³ (2D: N/m per
+    m²): ``div_sigma_{x,z}`` (σ = σᶜ + σᵏ, the contact stress unsymmetrised, divergence on its
+    first (branch) index, σᵏ from lab-frame fluctuations), ``rho_g_{x,z}``, ``wall_{x,z}`` (b,
+    the walls' force density, 0 farther than the kernel's reach from the wall), ``rho_dudt_{x,z}``
+    (∇·(ρ u u), lab u), by centred differences of spacing ``cell``; ``rho`` and ``nu`` too."""
+    g = p.grids[kernel]
+    s = {k: g.grid2d(k) for k in CG_SUMS}
+    info = p.info
+    norm = p.n_frames * (p.cell * info.mean_diameter) ** 2
+    h = p.cell * info.mean_diameter
+    rho = s["m"] / norm
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ux = np.where(s["m"] > 0, s["m_ux_lab"] / s["m"], 0.0)
+        uz = np.where(s["m"] > 0, s["m_uz_lab"] / s["m"], 0.0)
+    conv = {"xx": rho * ux * ux, "xz": rho * ux * uz, "zz": rho * uz * uz}
+    kin = {k: -(s["mv_" + k] / norm - conv[k]) for k in conv}
+    sig = {"xx": s["s_xx"] / norm + kin["xx"], "xz": s["s_xz"] / norm + kin["xz"],
+           "zx": s["s_zx"] / norm + kin["xz"], "zz": s["s_zz"] / norm + kin["zz"]}
+
+    def dx(a: np.ndarray) -> np.ndarray:
+        return np.asarray(np.gradient(a, h, axis=0))
+
+    def dz(a: np.ndarray) -> np.ndarray:
+        return np.asarray(np.gradient(a, h, axis=1))
+
+    e_x, e_z = info.basis()
+    return {
+        "rho": rho,
+        "nu": s["area"] / (p.n_frames * p.cell**2),
+        "div_sigma_x": dx(sig["xx"]) + dz(sig["zx"]),
+        "div_sigma_z": dx(sig["xz"]) + dz(sig["zz"]),
+        "rho_g_x": rho * (-info.gravity * float(e_x[1])),
+        "rho_g_z": rho * (-info.gravity * float(e_z[1])),
+        "wall_x": s["b_x"] / norm,
+        "wall_z": s["b_z"] / norm,
+        "rho_dudt_x": dx(conv["xx"]) + dz(conv["xz"]),
+        "rho_dudt_z": dx(conv["xz"]) + dz(conv["zz"]),
+    }
+
+
+def require_contacts(ds: Dataset) -> None:
+    """DatasetError (one line) unless every complete run has a contacts table."""
+    for rpm in ds.speeds:
+        runs = {run_of_part(f) for f in ds.files("contacts", rpm)}
+        for run in ds.runs_of(rpm):
+            if run not in runs:
+                raise DatasetError(_no_contacts(ds, rpm, run))
+
+
+def _no_contacts(ds: Dataset, rpm: float, run: int) -> str:
+    return (f"{ds.root}: rpm={rpm_label(rpm)} run={run} has no contacts table: kernel "
+            "coarse-graining spreads each contact's stress along its branch vector (record "
+            "it with `drumrheo simulate --contacts`)")
