@@ -204,6 +204,16 @@ def test_contact_moments_match_the_grains(tiny_drum: Path) -> None:
         assert float(got.sum()) == pytest.approx(want, rel=2e-7, abs=1e-12), name
 
 
+def test_pass_does_not_depend_on_the_thread_count(tiny_drum: Path) -> None:
+    ds = open_dataset(tiny_drum)
+    info = accumulate(ds, 1.0).speeds[ds.speeds[0]]
+    one, two = (speed_pass(ds, info, KERNELS, 1.0, threads=t) for t in (1, 2))
+    for k in KERNELS:
+        assert set(one.grids[k].sums) == set(two.grids[k].sums)
+        for name, v in one.grids[k].sums.items():
+            assert np.array_equal(v, two.grids[k].sums[name]), (k.label, name)
+
+
 def test_momentum_balance_on_a_steady_flow(tiny_drum: Path) -> None:
     """Time-averaged over the recorded turn, the coarse-grained fields satisfy the steady
     momentum balance ∇·σ + ρg + b = ∇·(ρ u u) (lab frame) with σ = σᶜ + σᵏ, σᶜ spread along the

@@ -20,8 +20,10 @@ one read of the rows (the scale-independence study).
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,7 +34,7 @@ from scipy import sparse
 
 from drumrheo.data.dataset import Dataset
 from drumrheo.data.paths import rpm_label, run_of_part
-from drumrheo.errors import DatasetError
+from drumrheo.errors import ConfigError, DatasetError
 from drumrheo.fields.kernels import Kernel
 from drumrheo.fields.sums import OVERLAP_COLUMNS, SpeedInfo
 from drumrheo.fields.tensors import FIELD_COLUMNS, derive
@@ -56,10 +58,20 @@ class CGGrid:
     cell: float
     half: int
     sums: dict[str, np.ndarray] = field(default_factory=dict)
+    #: sums created when first added to (a row group's partial sums) instead of all at once
+    lazy: bool = False
 
     def __post_init__(self) -> None:
-        for k in CG_SUMS:
-            self.sums.setdefault(k, np.zeros(self.size))
+        if not self.lazy:
+            for k in CG_SUMS:
+                self.sums.setdefault(k, np.zeros(self.size))
+
+    def add(self, other: CGGrid) -> None:
+        for k, v in other.sums.items():
+            if k in self.sums:
+                self.sums[k] += v
+            else:
+                self.sums[k] = v.copy()
 
     @property
     def side(self) -> int:
@@ -84,9 +96,14 @@ class CGGrid:
         names = list(q)
         out = mat.T @ np.column_stack([q[k] for k in names])
         for col, k in enumerate(names):
-            self.sums[k] += out[:, col]
+            if k in self.sums:
+                self.sums[k] += out[:, col]
+            else:
+                self.sums[k] = out[:, col].copy()
 
     def grid2d(self, name: str) -> np.ndarray:
+        if name not in self.sums:
+            return np.zeros((self.side, self.side))
         return self.sums[name].reshape(self.side, self.side)
 
 
@@ -160,29 +177,53 @@ def add_segments(grid: CGGrid, kernel: Kernel, ax: np.ndarray, az: np.ndarray, b
     for sl in _chunks(len(ax), per):
         ix, iz = _axis(grid, mx[sl], reach, cols), _axis(grid, mz[sl], reach, None)
         n = len(ix)
-        gx = np.broadcast_to((ix * c)[:, :, None], (n, ix.shape[1], iz.shape[1])).reshape(n, -1)
-        gz = np.broadcast_to((iz * c)[:, None, :], (n, ix.shape[1], iz.shape[1])).reshape(n, -1)
-        wts = kernel.line_mean(ax[sl, None], az[sl, None], bx[sl, None], bz[sl, None], gx, gz)
+        if kernel.kind == "gauss":
+            wts = _gauss_line(kernel, ax[sl], az[sl], bx[sl], bz[sl], ix * c, iz * c)
+        else:
+            shape = (n, ix.shape[1], iz.shape[1])
+            gx = np.broadcast_to((ix * c)[:, :, None], shape).reshape(n, -1)
+            gz = np.broadcast_to((iz * c)[:, None, :], shape).reshape(n, -1)
+            wts = kernel.line_mean(ax[sl, None], az[sl, None], bx[sl, None], bz[sl, None], gx,
+                                   gz)
         grid.scatter(_flat(grid, ix, iz), wts * c * c, {k: v[sl] for k, v in q.items()})
 
 
-def _row_groups(files: Sequence[Path], ds: Dataset, columns: Sequence[str]
-                ) -> Iterator[dict[str, np.ndarray]]:
-    for path in files:
-        pf = ds.footers.parquet_file(path)
-        names = pf.schema_arrow.names
-        missing = [c for c in columns if c not in names]
-        if missing:
-            raise DatasetError(f"{path}: lacks column(s) {', '.join(missing)} (kernel "
-                               "coarse-graining needs them)")
-        for g in range(pf.num_row_groups):
-            t = pf.read_row_group(g, columns=list(columns))
-            yield {c: t.column(c).to_numpy() for c in columns}
+def gauss_nodes(span_w: float) -> int:
+    """Gauss–Legendre nodes for the Gaussian's mean along a segment of ``span_w`` widths:
+    measured worst relative errors against the closed form 1e-15 (8 nodes, span 1.15),
+    4e-15 (10, 2.3), 1e-13 (12, 3.8); the rule 4 + 3 span stays above these."""
+    return max(6, math.ceil(4.0 + 3.0 * span_w))
+
+
+def _gauss_line(kernel: Kernel, ax: np.ndarray, az: np.ndarray, bx: np.ndarray, bz: np.ndarray,
+                gx: np.ndarray, gz: np.ndarray) -> np.ndarray:
+    """The Gaussian's mean along each segment at the cells gx[row] × gz[row] (rows, k_x k_z).
+    At each quadrature node the Gaussian is separable, so the weights are one small matrix
+    product per segment, Σ_q ω_q g(x − x_q) g(z − z_q): ~10× fewer operations than the closed
+    form's exp and two erf per cell."""
+    span = float(np.max(np.hypot(bx - ax, bz - az))) / kernel.w
+    s, ws = np.polynomial.legendre.leggauss(gauss_nodes(span))
+    s, ws = 0.5 * (s + 1.0), 0.5 * ws
+    qx = ax[:, None] + s * (bx - ax)[:, None]
+    qz = az[:, None] + s * (bz - az)[:, None]
+    fx = kernel.axis_factor(gx[:, :, None] - qx[:, None, :]) * ws
+    fz = kernel.axis_factor(gz[:, :, None] - qz[:, None, :])
+    return np.matmul(fx, fz.transpose(0, 2, 1)).reshape(len(ax), -1)
+
+
+def _read(ds: Dataset, path: Path, group: int, columns: Sequence[str]) -> dict[str, np.ndarray]:
+    pf = ds.footers.parquet_file(path)
+    missing = [c for c in columns if c not in pf.schema_arrow.names]
+    if missing:
+        raise DatasetError(f"{path}: lacks column(s) {', '.join(missing)} (kernel "
+                           "coarse-graining needs them)")
+    t = pf.read_row_group(group, columns=list(columns))
+    return {c: t.column(c).to_numpy() for c in columns}
 
 
 def _radii(files: Sequence[Path], ds: Dataset) -> np.ndarray:
-    """Radius (d-independent, m) by grain id, from a run's first frame (ids: the `grain` column,
-    or the row order of a frame)."""
+    """Radius (m) by grain id, from a run's first frame (ids: the `grain` column, or the row
+    order of a frame)."""
     pf = ds.footers.parquet_file(files[0])
     has_id = "grain" in pf.schema_arrow.names
     t = pf.read_row_group(0, columns=["frame", "radius"] + (["grain"] if has_id else []))
@@ -208,89 +249,149 @@ class CGPass:
     seconds: float = 0.0
 
 
-def speed_pass(ds: Dataset, info: SpeedInfo, kernels: Sequence[Kernel], cell: float,
-               progress: Callable[[str], None] | None = None,
-               columns: Mapping[Kernel, tuple[int, int] | None] | None = None) -> CGPass:
-    """Stream every run of one speed into the grids of ``kernels`` (one read of the rows);
-    ``columns[kernel]`` restricts a kernel's grid to the cells ix ∈ [lo, hi] (default: every
-    cell)."""
-    cols = {k: (columns or {}).get(k) for k in kernels}
-    t0 = time.perf_counter()
+@dataclass(frozen=True)
+class _Setup:
+    """What every row-group task of one speed shares."""
+
+    info: SpeedInfo
+    cell: float
+    half: int
+    kernels: tuple[Kernel, ...]
+    cols: dict[Kernel, tuple[int, int] | None]
+
+    def grids(self) -> dict[Kernel, CGGrid]:
+        return {k: CGGrid(self.cell, self.half, lazy=True) for k in self.kernels}
+
+
+def _grain_task(st: _Setup, chunk: dict[str, np.ndarray]
+                ) -> tuple[dict[Kernel, CGGrid], np.ndarray, int]:
+    """One row group of grains: the kernels' sums, the centre counts per cell, the rows."""
+    info, cell = st.info, st.cell
+    d, omega = info.mean_diameter, info.omega
+    e_x, e_z = info.basis()
+    r = chunk["radius"].astype(np.float64)
+    x, y = chunk["x"], chunk["y"]
+    vx, vy = chunk["vx"], chunk["vy"]
+    wx, wy = vx + omega * y, vy - omega * x  # drum frame, docs/physics.md §4
+    px = (x * e_x[0] + y * e_x[1]) / d
+    pz = (x * e_z[0] + y * e_z[1]) / d
+    m = info.density * math.pi * r * r
+    ux, uz = wx * e_x[0] + wy * e_x[1], wx * e_z[0] + wy * e_z[1]
+    lx, lz = vx * e_x[0] + vy * e_x[1], vx * e_z[0] + vy * e_z[1]
+    q = {"m": m, "m_ux": m * ux, "m_uz": m * uz, "m_ux_lab": m * lx, "m_uz_lab": m * lz,
+         "m_ux_ux": m * ux * ux, "m_ux_uz": m * ux * uz, "m_uz_uz": m * uz * uz,
+         "mv_xx": m * lx * lx, "mv_xz": m * lx * lz, "mv_zz": m * lz * lz,
+         "area": math.pi * r * r / (d * d)}
+    grids = st.grids()
+    counts = CGGrid(cell, st.half, lazy=True)
+    own = counts.index(np.floor(px / cell + 0.5).astype(np.int64),
+                       np.floor(pz / cell + 0.5).astype(np.int64))
+    for k, g in grids.items():
+        add_points(g, k, px, pz, q, st.cols[k])
+    return grids, np.bincount(own, minlength=counts.size).astype(np.float64), r.size
+
+
+def _contact_task(st: _Setup, chunk: dict[str, np.ndarray], radius: np.ndarray, where: Path
+                  ) -> tuple[dict[Kernel, CGGrid], int]:
+    """One row group of contacts: the contact stress along the branch vectors and the walls'
+    force density, for every kernel; and the rows."""
+    info = st.info
     d = info.mean_diameter
     e_x, e_z = info.basis()
-    omega = info.omega
+    rn, rt = chunk["rn"].astype(np.float64), chunk["rt"].astype(np.float64)
+    keep = (rn != 0) | (rt != 0)
+    i, j = chunk["i"].astype(np.int64)[keep], chunk["j"].astype(np.int64)[keep]
+    if i.size and (i.min() < 0 or i.max() >= radius.size or j.max() >= radius.size
+                   or np.isnan(radius[i]).any()):
+        raise DatasetError(f"{where}: a contact names a grain id that is not in the run's "
+                           "grains table")
+    nx, ny = chunk["nx"][keep].astype(np.float64), chunk["ny"][keep].astype(np.float64)
+    cx, cy = chunk["cx"][keep].astype(np.float64), chunk["cy"][keep].astype(np.float64)
+    gap = chunk["gap"][keep].astype(np.float64)
+    rn, rt = rn[keep], rt[keep]
+    # the centres at the predicted configuration, where the contact was solved (§2.2):
+    # x̃_i = c + r_i n; x̃_j = c − (r_j + g) n; a wall's end of the segment is c itself
+    ri = radius[i]
+    rj = np.where(j >= 0, radius[np.maximum(j, 0)] + gap, 0.0)
+    a_x, a_y = cx + ri * nx, cy + ri * ny
+    b_x, b_y = cx - rj * nx, cy - rj * ny
+    f_x, f_y = rn * nx - rt * ny, rn * ny + rt * nx  # on i, t = (−n_y, n_x)
+    l_x, l_y = b_x - a_x, b_y - a_y  # ℓ = x̃_j − x̃_i (or c − x̃_i), m
+    lxa, lza = l_x * e_x[0] + l_y * e_x[1], l_x * e_z[0] + l_y * e_z[1]
+    fxa, fza = f_x * e_x[0] + f_y * e_x[1], f_x * e_z[0] + f_y * e_z[1]
+    q = {"s_xx": lxa * fxa, "s_xz": lxa * fza, "s_zx": lza * fxa, "s_zz": lza * fza}
+    ax_d = (a_x * e_x[0] + a_y * e_x[1]) / d
+    az_d = (a_x * e_z[0] + a_y * e_z[1]) / d
+    wall = j < 0
+    c_x = (cx[wall] * e_x[0] + cy[wall] * e_x[1]) / d
+    c_z = (cx[wall] * e_z[0] + cy[wall] * e_z[1]) / d
+    grids = st.grids()
+    for k, g in grids.items():
+        add_segments(g, k, ax_d, az_d, ax_d + lxa / d, az_d + lza / d, q, st.cols[k])
+        add_points(g, k, c_x, c_z, {"b_x": fxa[wall], "b_z": fza[wall]}, st.cols[k])
+    return grids, int(chunk["frame"].size)
+
+
+def speed_pass(ds: Dataset, info: SpeedInfo, kernels: Sequence[Kernel], cell: float,
+               progress: Callable[[str], None] | None = None,
+               columns: Mapping[Kernel, tuple[int, int] | None] | None = None,
+               threads: int = 0) -> CGPass:
+    """Stream every run of one speed into the grids of ``kernels`` (one read of the rows);
+    ``columns[kernel]`` restricts a kernel's grid to the cells ix ∈ [lo, hi] (default: every
+    cell). Row groups are the tasks, ``threads`` at once (0: all cores); each gives its own
+    sums, added in row-group order, so the result does not depend on the thread count."""
+    if not (isinstance(threads, int) and 0 <= threads <= 256):
+        raise ConfigError(f"threads = {threads!r}: allowed an integer from 0 (all cores) to 256")
+    t0 = time.perf_counter()
+    d = info.mean_diameter
     widest = max(k.support for k in kernels)
     pad = math.ceil((widest + 2.0 * info.max_radius_d) / cell) + 2
     half = math.ceil((info.drum_radius / d + info.max_radius_d) / cell) + pad
-    grids = {k: CGGrid(cell, half) for k in kernels}
-    n_grid = CGGrid(cell, half)  # the centre counts, as the cells' n (no kernel)
+    st = _Setup(info, cell, half, tuple(kernels), {k: (columns or {}).get(k) for k in kernels})
     grains_files = ds.files("grains", info.rpm)
     contact_files = ds.files("contacts", info.rpm)
-    grain_rows = contact_rows = 0
+    tasks: list[tuple[str, Path, int, int]] = []
+    radii: dict[int, np.ndarray] = {}
     for run in info.runs:
         mine = [f for f in grains_files if run_of_part(f) == run]
         theirs = [f for f in contact_files if run_of_part(f) == run]
         if not theirs:
             raise DatasetError(_no_contacts(ds, info.rpm, run))
-        if progress is not None:
-            progress(f"rpm={rpm_label(info.rpm)} run={run}: coarse-graining "
-                     f"({', '.join(k.label for k in kernels)})")
-        for chunk in _row_groups(mine, ds, ("radius", "x", "y", "vx", "vy")):
-            r = chunk["radius"].astype(np.float64)
-            x, y = chunk["x"], chunk["y"]
-            vx, vy = chunk["vx"], chunk["vy"]
-            wx, wy = vx + omega * y, vy - omega * x  # drum frame, docs/physics.md §4
-            px = (x * e_x[0] + y * e_x[1]) / d
-            pz = (x * e_z[0] + y * e_z[1]) / d
-            m = info.density * math.pi * r * r
-            ux, uz = wx * e_x[0] + wy * e_x[1], wx * e_z[0] + wy * e_z[1]
-            lx, lz = vx * e_x[0] + vy * e_x[1], vx * e_z[0] + vy * e_z[1]
-            q = {"m": m, "m_ux": m * ux, "m_uz": m * uz, "m_ux_lab": m * lx, "m_uz_lab": m * lz,
-                 "m_ux_ux": m * ux * ux, "m_ux_uz": m * ux * uz, "m_uz_uz": m * uz * uz,
-                 "mv_xx": m * lx * lx, "mv_xz": m * lx * lz, "mv_zz": m * lz * lz,
-                 "area": math.pi * r * r / (d * d)}
-            own = n_grid.index(np.floor(px / cell + 0.5).astype(np.int64),
-                               np.floor(pz / cell + 0.5).astype(np.int64))
-            n_grid.sums["n"] += np.bincount(own, minlength=n_grid.size)
+        radii[run] = _radii(mine, ds)
+        for kind, files in (("grains", mine), ("contacts", theirs)):
+            for path in files:
+                groups = ds.footers.parquet_file(path).num_row_groups
+                tasks.extend((kind, path, g, run) for g in range(groups))
+    if progress is not None:
+        labels = ", ".join(k.label for k in kernels)
+        progress(f"rpm={rpm_label(info.rpm)}: coarse-graining ({labels}; {len(tasks)} row "
+                 "groups)")
+
+    def one(task: tuple[str, Path, int, int]) -> tuple[dict[Kernel, CGGrid], np.ndarray | None,
+                                                       int]:
+        kind, path, group, run = task
+        if kind == "grains":
+            return _grain_task(st, _read(ds, path, group, ("radius", "x", "y", "vx", "vy")))
+        grids, rows = _contact_task(st, _read(ds, path, group, CONTACT_COLUMNS), radii[run],
+                                    path.parent)
+        return grids, None, rows
+
+    total = st.grids()
+    counts = np.zeros(CGGrid(cell, half, lazy=True).size)
+    rows = {"grains": 0, "contacts": 0}
+    workers = min(len(tasks), threads or os.cpu_count() or 1)
+    # numpy, scipy's sparse products and the Parquet reader release the GIL in their loops;
+    # map yields in task order, so the sums are added in the same order for any thread count
+    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+        for task, (grids, n, r) in zip(tasks, pool.map(one, tasks), strict=True):
             for k, g in grids.items():
-                add_points(g, k, px, pz, q, cols[k])
-            grain_rows += r.size
-        radius = _radii(mine, ds)
-        for chunk in _row_groups(theirs, ds, CONTACT_COLUMNS):
-            contact_rows += chunk["frame"].size
-            rn, rt = chunk["rn"].astype(np.float64), chunk["rt"].astype(np.float64)
-            keep = (rn != 0) | (rt != 0)
-            i, j = chunk["i"].astype(np.int64)[keep], chunk["j"].astype(np.int64)[keep]
-            if i.size and (i.min() < 0 or i.max() >= radius.size or j.max() >= radius.size
-                           or np.isnan(radius[i]).any()):
-                raise DatasetError(f"{theirs[0].parent}: a contact names a grain id that is "
-                                   "not in the run's grains table")
-            nx, ny = chunk["nx"][keep].astype(np.float64), chunk["ny"][keep].astype(np.float64)
-            cx, cy = chunk["cx"][keep].astype(np.float64), chunk["cy"][keep].astype(np.float64)
-            gap = chunk["gap"][keep].astype(np.float64)
-            rn, rt = rn[keep], rt[keep]
-            # the centres at the predicted configuration, where the contact was solved (§2.2):
-            # x̃_i = c + r_i n; x̃_j = c − (r_j + g) n; a wall's end of the segment is c itself
-            ri = radius[i]
-            rj = np.where(j >= 0, radius[np.maximum(j, 0)] + gap, 0.0)
-            a_x, a_y = cx + ri * nx, cy + ri * ny
-            b_x, b_y = cx - rj * nx, cy - rj * ny
-            f_x, f_y = rn * nx - rt * ny, rn * ny + rt * nx  # on i, t = (−n_y, n_x)
-            l_x, l_y = b_x - a_x, b_y - a_y  # ℓ = x̃_j − x̃_i (or c − x̃_i), m
-            lxa, lza = l_x * e_x[0] + l_y * e_x[1], l_x * e_z[0] + l_y * e_z[1]
-            fxa, fza = f_x * e_x[0] + f_y * e_x[1], f_x * e_z[0] + f_y * e_z[1]
-            q = {"s_xx": lxa * fxa, "s_xz": lxa * fza, "s_zx": lza * fxa, "s_zz": lza * fza}
-            ax_d = (a_x * e_x[0] + a_y * e_x[1]) / d
-            az_d = (a_x * e_z[0] + a_y * e_z[1]) / d
-            wall = j < 0
-            c_x = (cx[wall] * e_x[0] + cy[wall] * e_x[1]) / d
-            c_z = (cx[wall] * e_z[0] + cy[wall] * e_z[1]) / d
-            for k, g in grids.items():
-                add_segments(g, k, ax_d, az_d, ax_d + lxa / d, az_d + lza / d, q, cols[k])
-                add_points(g, k, c_x, c_z, {"b_x": fxa[wall], "b_z": fza[wall]}, cols[k])
-    for g in grids.values():
-        g.sums["n"] = n_grid.sums["n"].copy()
-    return CGPass(info, cell, grids, float(info.n_frames), grain_rows, contact_rows,
+                total[k].add(g)
+            if n is not None:
+                counts += n
+            rows[task[0]] += r
+    for g in total.values():
+        g.sums["n"] = counts.copy()
+    return CGPass(info, cell, total, float(info.n_frames), rows["grains"], rows["contacts"],
                   time.perf_counter() - t0)
 
 
