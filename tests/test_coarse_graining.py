@@ -22,7 +22,14 @@ from drumrheo.config import load_config
 from drumrheo.data.dataset import open_dataset
 from drumrheo.errors import ConfigError
 from drumrheo.fields.accumulate import accumulate
-from drumrheo.fields.coarse import CGGrid, add_points, add_segments, momentum_balance, speed_pass
+from drumrheo.fields.coarse import (
+    CGGrid,
+    _gauss_line,
+    add_points,
+    add_segments,
+    momentum_balance,
+    speed_pass,
+)
 from drumrheo.fields.kernels import Kernel, parse_kernel
 from drumrheo.fields.tensors import FIELD_COLUMNS
 from drumrheo.report.html import scale_section
@@ -63,6 +70,26 @@ def test_line_integral_closed_form_against_quadrature(kernel: Kernel) -> None:
     qz = a[:, None, 1] + s * (b[:, None, 1] - a[:, None, 1])
     ref = (kernel.value((p[:, None, 0] - qx) ** 2 + (p[:, None, 1] - qz) ** 2) * ws).sum(axis=1)
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9 * float(np.max(ref)))
+
+
+@pytest.mark.parametrize("w", [0.3, 0.5, 1.0, 4.0])
+def test_gaussian_branch_quadrature_matches_the_closed_form(w: float) -> None:
+    """The pass evaluates the Gaussian's mean along a branch with Gauss–Legendre nodes
+    (`gauss_nodes`): against the closed form (exp · erf) to 1e-12 of the largest weight, for
+    branches up to 1.2 d, i.e. up to 4 w at w = 0.3 d."""
+    k = Kernel("gauss", w)
+    rng = np.random.default_rng(7)
+    n = 40
+    ax, az = rng.uniform(-2, 2, n), rng.uniform(-2, 2, n)
+    angle, length = rng.uniform(0, 2 * np.pi, n), rng.uniform(0.4, 1.2, n)
+    bx, bz = ax + length * np.cos(angle), az + length * np.sin(angle)
+    gx = np.rint(ax)[:, None] + np.arange(-8, 9) * max(0.5, w)
+    gz = np.rint(az)[:, None] + np.arange(-8, 9) * max(0.5, w)
+    got = _gauss_line(k, ax, az, bx, bz, gx, gz)
+    px = np.broadcast_to(gx[:, :, None], (n, 17, 17)).reshape(n, -1)
+    pz = np.broadcast_to(gz[:, None, :], (n, 17, 17)).reshape(n, -1)
+    ref = k.line_mean(ax[:, None], az[:, None], bx[:, None], bz[:, None], px, pz)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * float(ref.max()))
 
 
 @pytest.mark.parametrize(("kernel", "cell", "tol"), [

@@ -7,6 +7,8 @@
 - `accumulate`: both passes over every speed of a dataset;
 - `tensors`: from the sums to the fields on the grid (numpy);
 - `lagrangian`: the per-grain pass over consecutive frames (δ_L, D²_min), binned on the same grid;
+- `kernels` / `coarse`: kernel coarse-graining on the same grid (Gaussian, Lucy; the contact
+  stress along the branch vectors, from the contacts table; `drumrheo analyze --cg`);
 - `grain_scale`: the entry point `grain_scale_fields`.
 """
 

@@ -17,7 +17,9 @@ centres, or a grain's centre and its wall contact point): its weight at a field 
 mean of the kernel along the segment, ∫₀¹ φ(r − A − s(B − A)) ds. With L = |B − A|, the unit
 vector t̂ along it, τ = (r − A)·t̂ and p the distance of r from the segment's line, this is
 [F(p, τ) − F(p, τ − L)]/L, F(p, t) = ∫₀ᵗ φ(√(p² + u²)) du, in closed form for both kernels
-(:meth:`Kernel.line_primitive`), so the weights carry no quadrature error.
+(:meth:`Kernel.line_primitive`). The pass uses it for Lucy; for the Gaussian it uses Gauss–Legendre
+nodes along the segment, at which the kernel is separable (`drumrheo.fields.coarse`; error
+< 10⁻¹² of the closed form, tested against it).
 """
 
 from __future__ import annotations

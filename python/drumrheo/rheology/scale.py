@@ -9,7 +9,8 @@ and the fields are the boundary's): for P, |τ|/P, I and ν the median of |ln(f�
 change), for δθ the median of |δθ₂ − δθ₁| / 90°. The change of a pair is the largest of the
 five; the plateau is the smallest w whose step to the next width changes the profiles by at
 most ``TOLERANCE`` (10 %, or 9° of δθ), and it extends over the following steps that stay within
-it. No such w: the plateau is null, with a note.
+it. No such w: the plateau is null, with a note. ``by_quantity`` gives each field's own plateau.
+The same is measured for the cells (sides 0.5, 1, 2 d).
 """
 
 from __future__ import annotations
