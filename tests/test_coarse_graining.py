@@ -22,14 +22,8 @@ from drumrheo.config import load_config
 from drumrheo.data.dataset import open_dataset
 from drumrheo.errors import ConfigError
 from drumrheo.fields.accumulate import accumulate
-from drumrheo.fields.coarse import (
-    CGGrid,
-    _gauss_line,
-    add_points,
-    add_segments,
-    momentum_balance,
-    speed_pass,
-)
+from drumrheo.fields.coarse import momentum_balance, speed_pass
+from drumrheo.fields.kernel_grid import CGGrid, _gauss_line, add_points, add_segments
 from drumrheo.fields.kernels import Kernel, parse_kernel
 from drumrheo.fields.tensors import FIELD_COLUMNS
 from drumrheo.report.html import scale_section
