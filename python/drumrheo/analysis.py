@@ -75,7 +75,7 @@ def analyze(
     if kernel is not None:
         from drumrheo.fields.coarse import require_contacts
 
-        require_contacts(ds)  # before the long passes
+        require_contacts(ds, speeds)  # before the long passes
     results = Path(out) if out is not None else results_path(ds.root)
     results.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

@@ -23,8 +23,9 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,6 +36,7 @@ import polars as pl
 from drumrheo.data.dataset import Dataset
 from drumrheo.data.paths import rpm_label, run_of_part
 from drumrheo.errors import ConfigError, DatasetError
+from drumrheo.fields.accumulate import select_speeds
 from drumrheo.fields.kernel_grid import CG_SUMS, CGGrid, add_points, add_segments
 from drumrheo.fields.kernels import Kernel
 from drumrheo.fields.sums import OVERLAP_COLUMNS, SpeedInfo
@@ -211,16 +213,29 @@ def speed_pass(ds: Dataset, info: SpeedInfo, kernels: Sequence[Kernel], cell: fl
     total = st.grids()
     counts = np.zeros(CGGrid(cell, half, lazy=True).size)
     rows = {"grains": 0, "contacts": 0}
-    workers = min(len(tasks), threads or os.cpu_count() or 1)
-    # numpy, scipy's sparse products and the Parquet reader release the GIL in their loops;
-    # map yields in task order, so the sums are added in the same order for any thread count
-    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
-        for task, (grids, n, r) in zip(tasks, pool.map(one, tasks), strict=True):
-            for k, g in grids.items():
-                total[k].add(g)
-            if n is not None:
-                counts += n
-            rows[task[0]] += r
+    workers = max(1, min(len(tasks), threads or os.cpu_count() or 1))
+    # numpy, scipy's sparse products and the Parquet reader release the GIL in their loops.
+    # At most 2 × workers tasks are in flight (memory: that many row groups and partial grids),
+    # and they are added in task order, so the sums do not depend on the thread count.
+    window: deque[tuple[str, Future[tuple[dict[Kernel, CGGrid], np.ndarray | None, int]]]]
+    window = deque()
+
+    def consume() -> None:
+        kind, fut = window.popleft()
+        grids, n, r = fut.result()
+        for k, g in grids.items():
+            total[k].add(g)
+        if n is not None:
+            counts[:] += n
+        rows[kind] += r
+
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        for task in tasks:
+            window.append((task[0], pool.submit(one, task)))
+            if len(window) >= 2 * workers:
+                consume()
+        while window:
+            consume()
     for g in total.values():
         g.sums["n"] = counts.copy()
     return CGPass(info, cell, total, float(info.n_frames), rows["grains"], rows["contacts"],
@@ -301,9 +316,10 @@ def momentum_balance(p: CGPass, kernel: Kernel) -> dict[str, np.ndarray]:
     }
 
 
-def require_contacts(ds: Dataset) -> None:
-    """DatasetError (one line) unless every complete run has a contacts table."""
-    for rpm in ds.speeds:
+def require_contacts(ds: Dataset, speeds: Sequence[float] | None = None) -> None:
+    """DatasetError (one line) unless every complete run (of ``speeds``, default all) has a
+    contacts table."""
+    for rpm in select_speeds(ds.speeds, speeds):
         runs = {run_of_part(f) for f in ds.files("contacts", rpm)}
         for run in ds.runs_of(rpm):
             if run not in runs:
