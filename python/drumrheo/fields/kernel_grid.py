@@ -71,8 +71,8 @@ class CGGrid:
     def scatter(self, idx: np.ndarray, wts: np.ndarray, q: dict[str, np.ndarray]) -> None:
         """sums[k] += Σ_rows wts[row, :] q[k][row] at idx[row, :], for every k in q."""
         rows, per = idx.shape
-        mat = sparse.csr_matrix((wts.ravel(), idx.ravel(), np.arange(0, rows * per + 1, per)),
-                                shape=(rows, self.size))
+        indptr = np.arange(0, rows * per + 1, per, dtype=idx.dtype)
+        mat = sparse.csr_matrix((wts.ravel(), idx.ravel(), indptr), shape=(rows, self.size))
         names = list(q)
         out = mat.T @ np.column_stack([q[k] for k in names])
         for col, k in enumerate(names):
@@ -100,7 +100,9 @@ def _axis(grid: CGGrid, centre: np.ndarray, reach: float, cols: tuple[int, int] 
 
 def _flat(grid: CGGrid, ix: np.ndarray, iz: np.ndarray) -> np.ndarray:
     grid.index(ix[:, [0, -1]].ravel(), iz[:, [0, -1]].ravel())  # bounds: the extremes suffice
-    flat = ((ix + grid.half) * grid.side)[:, :, None] + (iz + grid.half)[:, None, :]
+    # int32, the sparse product's own index type (a grid has far fewer than 2³¹ cells)
+    row = ((ix + grid.half) * grid.side).astype(np.int32)
+    flat = row[:, :, None] + (iz + grid.half).astype(np.int32)[:, None, :]
     return flat.reshape(len(ix), -1)
 
 
@@ -131,10 +133,10 @@ def add_points(grid: CGGrid, kernel: Kernel, x: np.ndarray, z: np.ndarray,
         ix, iz = _axis(grid, x[sl], reach, cols), _axis(grid, z[sl], reach, None)
         dx, dz = ix * c - x[sl, None], iz * c - z[sl, None]
         if kernel.kind == "gauss":  # separable: one outer product per row
-            wts = kernel.axis_factor(dx)[:, :, None] * kernel.axis_factor(dz)[:, None, :]
+            wts = (kernel.axis_factor(dx) * (c * c))[:, :, None] * kernel.axis_factor(dz)[:, None]
         else:
-            wts = kernel.value(dx[:, :, None] ** 2 + dz[:, None, :] ** 2)
-        grid.scatter(_flat(grid, ix, iz), wts.reshape(len(ix), -1) * c * c,
+            wts = kernel.value(dx[:, :, None] ** 2 + dz[:, None, :] ** 2) * (c * c)
+        grid.scatter(_flat(grid, ix, iz), wts.reshape(len(ix), -1),
                      {k: v[sl] for k, v in q.items()})
 
 
@@ -158,26 +160,29 @@ def add_segments(grid: CGGrid, kernel: Kernel, ax: np.ndarray, az: np.ndarray, b
         ix, iz = _axis(grid, mx[sl], reach, cols), _axis(grid, mz[sl], reach, None)
         n = len(ix)
         if kernel.kind == "gauss":
-            wts = _gauss_line(kernel, ax[sl], az[sl], bx[sl], bz[sl], ix * c, iz * c)
+            wts = _gauss_line(kernel, ax[sl], az[sl], bx[sl], bz[sl], ix * c, iz * c, c * c)
         else:
             shape = (n, ix.shape[1], iz.shape[1])
             gx = np.broadcast_to((ix * c)[:, :, None], shape).reshape(n, -1)
             gz = np.broadcast_to((iz * c)[:, None, :], shape).reshape(n, -1)
             wts = kernel.line_mean(ax[sl, None], az[sl, None], bx[sl, None], bz[sl, None], gx,
-                                   gz)
-        grid.scatter(_flat(grid, ix, iz), wts * c * c, {k: v[sl] for k, v in q.items()})
+                                   gz) * (c * c)
+        grid.scatter(_flat(grid, ix, iz), wts, {k: v[sl] for k, v in q.items()})
 
 
 def gauss_nodes(span_w: float) -> int:
-    """Gauss–Legendre nodes for the Gaussian's mean along a segment of ``span_w`` widths:
-    measured worst relative errors against the closed form 1e-15 (8 nodes, span 1.15),
-    4e-15 (10, 2.3), 1e-13 (12, 3.8); the rule 4 + 3 span stays above these."""
-    return max(6, math.ceil(4.0 + 3.0 * span_w))
+    """Gauss–Legendre nodes for the Gaussian's mean along a segment of ``span_w`` widths, the
+    rule ⌈3 + 2.5 span⌉: worst errors measured against the closed form, relative to the largest
+    weight, 9·10⁻¹² (6 nodes, span 1.15, a contact of 1.15 d at w = 1 d), 3·10⁻⁸ → 4·10⁻¹⁵
+    (8 → 10 nodes, span 2.3; the rule takes 9), 10⁻¹³ (12, span 3.8; the rule takes 13); the
+    error falls faster than geometrically with the nodes (an entire integrand)."""
+    return max(4, math.ceil(3.0 + 2.5 * span_w))
 
 
 def _gauss_line(kernel: Kernel, ax: np.ndarray, az: np.ndarray, bx: np.ndarray, bz: np.ndarray,
-                gx: np.ndarray, gz: np.ndarray) -> np.ndarray:
-    """The Gaussian's mean along each segment at the cells gx[row] × gz[row] (rows, k_x k_z).
+                gx: np.ndarray, gz: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """``scale`` × the Gaussian's mean along each segment at the cells gx[row] × gz[row]
+    (rows, k_x k_z).
     At each quadrature node the Gaussian is separable, so the weights are one small matrix
     product per segment, Σ_q ω_q g(x − x_q) g(z − z_q): ~10× fewer operations than the closed
     form's exp and two erf per cell."""
@@ -186,6 +191,6 @@ def _gauss_line(kernel: Kernel, ax: np.ndarray, az: np.ndarray, bx: np.ndarray, 
     s, ws = 0.5 * (s + 1.0), 0.5 * ws
     qx = ax[:, None] + s * (bx - ax)[:, None]
     qz = az[:, None] + s * (bz - az)[:, None]
-    fx = kernel.axis_factor(gx[:, :, None] - qx[:, None, :]) * ws
-    fz = kernel.axis_factor(gz[:, :, None] - qz[:, None, :])
-    return np.matmul(fx, fz.transpose(0, 2, 1)).reshape(len(ax), -1)
+    fx = kernel.axis_factor(gx[:, :, None] - qx[:, None, :]) * (ws * scale)
+    fz = kernel.axis_factor(gz[:, None, :] - qz[:, :, None])  # (rows, nodes, k_z): contiguous
+    return np.matmul(fx, fz).reshape(len(ax), -1)

@@ -19,7 +19,7 @@ vector t̂ along it, τ = (r − A)·t̂ and p the distance of r from the segmen
 [F(p, τ) − F(p, τ − L)]/L, F(p, t) = ∫₀ᵗ φ(√(p² + u²)) du, in closed form for both kernels
 (:meth:`Kernel.line_primitive`). The pass uses it for Lucy; for the Gaussian it uses Gauss–Legendre
 nodes along the segment, at which the kernel is separable (`drumrheo.fields.coarse`; error
-< 10⁻¹² of the closed form, tested against it).
+< 10⁻¹⁰ of the largest weight, tested against the closed form).
 """
 
 from __future__ import annotations
