@@ -161,6 +161,44 @@ def test_uniform_stress_recovered_by_every_kernel(kernel: Kernel) -> None:
         np.testing.assert_allclose(got, -m * kin[comp] / a**2, rtol=5e-5, err_msg=comp)
 
 
+@pytest.mark.parametrize("kernel", [Kernel("gauss", 0.5), Kernel("lucy", 0.5), *KERNELS],
+                         ids=lambda k: k.label)
+def test_branch_stress_divergence_is_the_force_density(kernel: Kernel) -> None:
+    """One contact: f on grain i at A, −f on grain j at B (branch 1.0 d, forces with normal and
+    tangential parts). Spread along A → B, ∇·σᶜ (first index) is the force density
+    f [φ(r − A) − φ(r − B)] exactly; the centred differences on cells of 0.05 d leave
+    O(c²/w²): measured 3.4e-3 of max |f φ| at w = 0.5 d, 1.0e-3 at 1 d (both kernels);
+    tolerance 1e-2. The same moments lumped on the two centres ((c − A) ⊗ f at A,
+    (c − B) ⊗ (−f) at B, as a cell does) miss it by 70 % (0.5 d) and 17–19 % (1 d)."""
+    c = 0.05
+    a, b, f = np.array([0.0, 0.0]), np.array([0.9, 0.45]), np.array([2.0, -1.0])
+    mid = 0.5 * (a + b)  # the contact point, on the line of centres
+
+    def moment(lv: np.ndarray, fv: np.ndarray) -> dict[str, np.ndarray]:
+        return {"s_xx": np.array([lv[0] * fv[0]]), "s_xz": np.array([lv[0] * fv[1]]),
+                "s_zx": np.array([lv[1] * fv[0]]), "s_zz": np.array([lv[1] * fv[1]])}
+
+    half = int((kernel.support + 2.0) / c)
+    branch, lumped = CGGrid(c, half), CGGrid(c, half)
+    add_segments(branch, kernel, a[:1], a[1:], b[:1], b[1:], moment(b - a, f))
+    add_points(lumped, kernel, a[:1], a[1:], moment(mid - a, f))
+    add_points(lumped, kernel, b[:1], b[1:], moment(mid - b, -f))
+    o = np.arange(-half, half + 1) * c
+    gx, gz = np.meshgrid(o, o, indexing="ij")
+    density = [f[i] * (kernel.value((gx - a[0]) ** 2 + (gz - a[1]) ** 2)
+                       - kernel.value((gx - b[0]) ** 2 + (gz - b[1]) ** 2)) for i in (0, 1)]
+    scale = max(float(np.abs(v).max()) for v in density)
+
+    def error(grid: CGGrid) -> float:
+        s = {k: grid.grid2d(k) / c**2 for k in ("s_xx", "s_xz", "s_zx", "s_zz")}
+        div = (np.gradient(s["s_xx"], c, axis=0) + np.gradient(s["s_zx"], c, axis=1),
+               np.gradient(s["s_xz"], c, axis=0) + np.gradient(s["s_zz"], c, axis=1))
+        return max(float(np.abs(div[i] - density[i])[2:-2, 2:-2].max()) for i in (0, 1)) / scale
+
+    assert error(branch) <= 1e-2
+    assert error(lumped) >= 0.1
+
+
 def test_parse_kernel() -> None:
     assert parse_kernel("gauss:1.0") == Kernel("gauss", 1.0)
     assert parse_kernel("Lucy:2") == Kernel("lucy", 2.0)
