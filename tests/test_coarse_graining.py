@@ -118,8 +118,8 @@ def test_uniform_stress_recovered_by_every_kernel(kernel: Kernel) -> None:
     (Poisson summation): they differ from the uniform value by the kernel's Fourier transform at
     the sub-lattice's wave numbers 2πk/(a/2): e^{−2π²(2w/a)²} ≈ 10⁻³⁴ for the Gaussian (left: its
     5w tail, 1.2e-6), algebraic for Lucy (measured 1.5e-5); tolerance 5e-5 of the largest
-    component. Lumping each contact's moment on the grain centres would make σᶜ the same here
-    (a uniform field), so the branch spreading is tested by the momentum balance below."""
+    component. Lumping each contact's moment on the grain centres would give the same uniform
+    σᶜ here; the spreading along the branches is what the single-contact test checks."""
     a, n, m, radius = 1.0, 12, 1.0, 0.5
     f_h, f_v = np.array([-3.0, 0.7]), np.array([0.4, -2.0])
     u0, du = np.array([0.3, -0.1]), np.array([0.05, 0.02])
@@ -281,7 +281,9 @@ def test_momentum_balance_on_a_steady_flow(tiny_drum: Path) -> None:
     centred differences at 0.5 d (error ~ (c/w)²/6 of the stress curvature). Measured (cells
     with ν ≥ 0.5, walls included): median |residual| 4.5–5 % of ρg, 90th percentile 11–15 %;
     tolerance 8 % and 25 %. ∇·σ itself is ≈ ρg there (median > 0.5 ρg in z): the check is not
-    empty, and a contact stress off by 10 % would fail the median."""
+    empty. Its resolution is the sampling noise: σᶜ scaled by 0.9 gives a median of 8–10 %
+    (fails), by 1.1 6–7 % (90th percentile 25 % in x): errors below ~10 % are not seen here;
+    the single-contact test above checks the spreading itself."""
     for kernel in KERNELS:
         got = _balance(tiny_drum, kernel, 0.5)
         assert got["cells"] >= 100, got
