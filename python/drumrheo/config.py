@@ -41,9 +41,9 @@ def _merge(base: dict[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]
     return out
 
 
-# The type of every field of the Rust `DrumConfig` (rust/run/src/config/mod.rs), so that a value of the
-# wrong type or beyond its integer width is reported with the field's name: the engine's JSON
-# decoder says only "expected u32 at line 1 column 87". Ranges are the engine's to check.
+# The type of every field of the Rust `DrumConfig` (rust/run/src/config/mod.rs), so that a value
+# of the wrong type or beyond its integer width is reported with the field's name: the engine's
+# JSON decoder says only "expected u32 at line 1 column 87". Ranges are the engine's to check.
 # tests/test_config_fuzz.py asserts this table has exactly the fields of the presets.
 U32_MAX = 2**32 - 1
 U64_MAX = 2**64 - 1
