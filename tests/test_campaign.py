@@ -24,10 +24,11 @@ import polars as pl
 import pytest
 
 from drumrheo.cli import main
-from drumrheo.config import config_to_toml, load_config, run_seed
+from drumrheo.config import config_to_toml, run_seed
 from drumrheo.data.dataset import open_dataset
 from drumrheo.data.paths import checkpoint_path, manifest_path, rpm_label, run_dir, run_label
 from drumrheo.sim.ensemble import simulate
+from tiny_drum import tiny_drum
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -37,14 +38,7 @@ SPEEDS = (60.0, 120.0)
 def tiny_config() -> dict[str, Any]:
     # 60 and 120 rpm at dt = 1 ms: 1000 and 500 steps per turn, whole steps per frame for 10
     # frames (docs/physics.md §1 asks for that), and ΩR·dt = 2.5e-4 m < 0.1 d at 120 rpm.
-    return load_config(
-        "quick",
-        grains={"n": 40},
-        drum={"radius": 0.02, "rpm": list(SPEEDS)},
-        solver={"dt": 1.0e-3},
-        protocol={"runs": 2, "seed": 7, "n_frames": 10, "transient_turns": 0.1,
-                  "settle_max_s": 0.5},
-    )
+    return tiny_drum(SPEEDS, runs=2, n_frames=10)
 
 
 def _frames(root: Path, table: str, rpm: float, run: int) -> pl.DataFrame:

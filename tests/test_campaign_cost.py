@@ -12,6 +12,7 @@ import pytest
 
 from drumrheo.config import load_config, run_seed
 from drumrheo.sim.runner import run_one
+from tiny_drum import tiny_drum
 
 
 def _campaign_cost() -> ModuleType:
@@ -27,10 +28,7 @@ def test_plan_counts_the_steps_a_run_takes(tmp_path: Path) -> None:
     """The steps the script projects for a run are the steps the engine's protocol takes."""
     cc = _campaign_cost()
     # 40 disks at 60 rpm, dt 1 ms: 1000 steps per turn, 0.3 transient turn, 10 frames
-    config = load_config("quick", grains={"n": 40}, drum={"radius": 0.02, "rpm": [60.0]},
-                         solver={"dt": 1.0e-3},
-                         protocol={"runs": 1, "seed": 7, "n_frames": 10, "transient_turns": 0.3,
-                                   "settle_max_s": 0.5})
+    config = tiny_drum([60.0], runs=1, n_frames=10, transient_turns=0.3)
     manifest = run_one(config, tmp_path / "ds", 60.0, 0, seed=run_seed(7, 60.0, 0))
     plan = cc.run_plan(config, 60.0, manifest["settle"]["steps"])
     assert plan["steps_per_frame"] == manifest["steps_per_frame"] == 100

@@ -30,16 +30,10 @@ from drumrheo.cli import main
 from drumrheo.config import FIELD_TYPES, load_config, toml_key
 from drumrheo.errors import ConfigError, SimulationError
 from drumrheo.sim.engine import Simulation
+from tiny_drum import tiny_drum_sections
 
 #: The 40-disk drum of tests/test_campaign.py as the partial config a user would write.
-BASE: dict[str, Any] = {
-    "preset": "quick",
-    "drum": {"radius": 0.02, "rpm": [60.0, 120.0]},
-    "grains": {"n": 40},
-    "solver": {"dt": 1.0e-3},
-    "protocol": {"runs": 2, "seed": 7, "n_frames": 10, "transient_turns": 0.1,
-                 "settle_max_s": 0.5},
-}
+BASE: dict[str, Any] = tiny_drum_sections([60.0, 120.0], runs=2, n_frames=10)
 QUICK = load_config("quick")
 
 FEW = settings(max_examples=100, deadline=None, derandomize=True,

@@ -27,9 +27,10 @@ import polars as pl
 import pyarrow.parquet as pq
 import pytest
 
-from drumrheo.config import config_to_toml, load_config, run_seed
+from drumrheo.config import config_to_toml, run_seed
 from drumrheo.data.checkpoint import progress_of
 from drumrheo.data.paths import checkpoint_path, manifest_path, run_dir
+from tiny_drum import tiny_drum
 
 pytestmark = pytest.mark.timeout(600)
 
@@ -53,14 +54,7 @@ print(json.dumps({"sessions": manifest["timings"]["sessions"]}))
 
 
 def disk_config() -> dict[str, Any]:
-    return load_config(
-        "quick",
-        grains={"n": 40},
-        drum={"radius": 0.02, "rpm": [RPM]},
-        solver={"dt": 1.0e-3},
-        protocol={"runs": 1, "seed": 7, "n_frames": 100, "transient_turns": 0.1,
-                  "settle_max_s": 0.5, "frames_per_part": 10, "frames_per_row_group": 5},
-    )
+    return tiny_drum([RPM], runs=1, n_frames=100, frames_per_part=10, frames_per_row_group=5)
 
 
 @contextlib.contextmanager

@@ -33,10 +33,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from drumrheo.config import load_config, run_seed
+from drumrheo.config import run_seed
 from drumrheo.data.paths import part_name, run_dir
 from drumrheo.data.schemas import METADATA_KEY
 from drumrheo.sim.runner import prepare_output, run_one
+from tiny_drum import tiny_drum
 
 pytestmark = pytest.mark.timeout(900)
 
@@ -106,14 +107,7 @@ restore()
 
 
 def tiny_config() -> dict[str, Any]:
-    return load_config(
-        "quick",
-        grains={"n": 40},
-        drum={"radius": 0.02, "rpm": [RPM]},
-        solver={"dt": 1.0e-3},
-        protocol={"runs": 2, "seed": 7, "n_frames": 10, "transient_turns": 0.1,
-                  "settle_max_s": 0.5, "frames_per_part": 5, "frames_per_row_group": 1},
-    )
+    return tiny_drum([RPM], runs=2, n_frames=10, frames_per_part=5, frames_per_row_group=1)
 
 
 @pytest.fixture(scope="module")

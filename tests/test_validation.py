@@ -18,6 +18,7 @@ from drumrheo.errors import ConfigError
 from drumrheo.report.comparison import centroid_angle_deg, pair_overlaps
 from drumrheo.sim.runner import prepare_output, run_one
 from drumrheo.validation import config_from_metadata
+from tiny_drum import tiny_drum
 
 # The `drumrheo` metadata of the LMGC90 reference (/work/shared/reference), the keys it reads.
 LMGC_META: dict[str, Any] = {
@@ -88,13 +89,7 @@ def test_pair_overlaps_and_centroid_angle() -> None:
 
 
 def tiny_reference_config() -> dict[str, Any]:
-    # 40 disks at 60 rpm: 1000 steps a turn, whole steps for 10 frames (seconds to run).
-    return load_config(
-        "quick", grains={"n": 40}, drum={"radius": 0.02, "rpm": [60.0]},
-        solver={"dt": 1.0e-3},
-        protocol={"runs": 1, "seed": 7, "n_frames": 10, "transient_turns": 0.1,
-                  "settle_max_s": 0.5},
-    )
+    return tiny_drum([60.0], runs=1, n_frames=10)
 
 
 @pytest.fixture(scope="module")

@@ -27,11 +27,12 @@ from typing import Any
 import polars as pl
 import pytest
 
-from drumrheo.config import config_to_toml, load_config
+from drumrheo.config import config_to_toml
 from drumrheo.data.checkpoint import progress_of
 from drumrheo.data.paths import checkpoint_path, manifest_path, run_dir, run_label
 from drumrheo.sim.ensemble import simulate
 from test_campaign import real_cluster
+from tiny_drum import tiny_drum
 
 # ~2 min on a quiet 2-core machine (three clusters started); in the default suite, which is
 # what CI runs, because the issue asks for this fault to be covered there
@@ -42,14 +43,8 @@ RUNS = (0, 1)
 
 
 def loss_config() -> dict[str, Any]:
-    return load_config(
-        "quick",
-        grains={"n": 40},
-        drum={"radius": 0.02, "rpm": list(SPEEDS)},
-        solver={"dt": 1.0e-3},
-        protocol={"runs": len(RUNS), "seed": 7, "n_frames": 100, "transient_turns": 0.1,
-                  "settle_max_s": 0.5, "frames_per_part": 10, "frames_per_row_group": 5},
-    )
+    return tiny_drum(SPEEDS, runs=len(RUNS), n_frames=100, frames_per_part=10,
+                     frames_per_row_group=5)
 
 
 def tables(root: Path, table: str, rpm: float, run: int) -> pl.DataFrame:
