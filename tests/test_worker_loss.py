@@ -149,8 +149,15 @@ def test_a_killed_worker_and_its_run_resumes_on_the_survivor(tmp_path: Path,
         try:
             rpm, run, victim = recording_with_a_checkpoint(out, marks, frames=20)
             assert victim in pids
+            # stopped first, so that the checkpoint read is the one the run resumes from: once
+            # the worker is dead, the survivor may resume (and rewrite, or finish and remove)
+            # it before this thread reads it
+            import psutil
+
+            psutil.Process(victim).suspend()
+            killed_at = progress_of(checkpoint_path(out, rpm, run))
             kill_worker(victim)
-            killed_at = progress_of(checkpoint_path(out, rpm, run))  # nothing writes it now
+            assert killed_at["readable"], killed_at
         finally:
             thread.join(timeout=300)
         assert not thread.is_alive() and "error" not in result, result
