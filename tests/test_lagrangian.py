@@ -15,7 +15,13 @@ from drumrheo.data import synthetic as sy
 from drumrheo.data.dataset import open_dataset
 from drumrheo.errors import ConfigError, DatasetError
 from drumrheo.fields import grain_scale_fields
-from drumrheo.fields.lagrangian import affine_step, lagrangian_fields, lookback_frames
+from drumrheo.fields import lagrangian_reference as ref
+from drumrheo.fields.lagrangian import (
+    AffineStep,
+    affine_step,
+    lagrangian_fields,
+    lookback_frames,
+)
 from drumrheo.fields.surface import measure_surface, speed_info
 from drumrheo.rheology.transient import transient_test
 
@@ -32,25 +38,32 @@ def rotation(theta: float) -> np.ndarray:
 SHEAR = np.array([[1.0, 0.03], [0.0, 1.0]])
 
 
+# the compiled kernel and the numpy reference pass the same analytic tests
+FITS = pytest.mark.parametrize("fit", [affine_step, ref.affine_step], ids=["native", "reference"])
+
+
+@FITS
 @pytest.mark.parametrize("convention, factor", [("study", 0.5), ("jop", 1.0)])
-def test_simple_shear_and_rigid_rotation_are_exact(convention: str, factor: float) -> None:
+def test_simple_shear_and_rigid_rotation_are_exact(fit: Any, convention: str,
+                                                   factor: float) -> None:
     p0 = hex_lattice()
     # a shear of 0.03 followed by a rotation of 40° and a translation: the map is affine, so
     # every grain with a 2-D neighbourhood recovers it (boundary grains too) to round-off; the
     # closed-form D²_min leaves ~1e-15 of Σ|Y|², hence the 1e-12 d² bounds (a jiggle of 1e-5 d
     # already gives 3e-10)
     move = rotation(math.radians(40.0)) @ SHEAR
-    step = affine_step(p0, p0 @ move.T + [3.0, -2.0])
+    step = fit(p0, p0 @ move.T + [3.0, -2.0])
     assert step.ok.all()
     inc = step.strain_increment(convention)
     np.testing.assert_allclose(inc, factor * 0.03, rtol=1e-10)
     assert np.nanmax(step.d2min) < 1e-12
-    rigid = affine_step(p0, p0 @ rotation(1.3).T + [0.5, 7.0])
+    rigid = fit(p0, p0 @ rotation(1.3).T + [0.5, 7.0])
     assert np.abs(rigid.strain_increment(convention)).max() < 1e-12
     assert np.nanmax(rigid.d2min) < 1e-12
 
 
-def test_jiggle_shows_in_d2min_only() -> None:
+@FITS
+def test_jiggle_shows_in_d2min_only(fit: Any) -> None:
     """Each grain displaced by iid N(0, σ²) per component on top of a simple shear γ. For an
     interior grain of a hex lattice of spacing 1 (six neighbours within 1.5, Σ X = 0,
     Σ X Xᵀ = 3·1): per component E[RSS] = σ² tr((1 − H)(1 + 11ᵀ)) = σ²(2n − 2), so the D²_min
@@ -64,7 +77,7 @@ def test_jiggle_shows_in_d2min_only() -> None:
     for gamma in (0.0, 0.05):
         shear = np.array([[1.0, gamma], [0.0, 1.0]])
         p1 = p0 @ shear.T + sigma * rng.standard_normal(p0.shape)
-        step = affine_step(p0, p1)
+        step = fit(p0, p1)
         inner = step.neighbours == 6
         assert inner.sum() > 2500
         d2 = step.d2min[inner]
@@ -79,8 +92,63 @@ def test_jiggle_shows_in_d2min_only() -> None:
             inc = step.strain_increment()[inner]
             assert inc.mean() == pytest.approx(sigma * math.sqrt(math.pi / 12.0), rel=0.04)
     # the same shear without jiggle has no residual at all
-    clean = affine_step(p0, p0 @ np.array([[1.0, 0.05], [0.0, 1.0]]).T)
+    clean = fit(p0, p0 @ np.array([[1.0, 0.05], [0.0, 1.0]]).T)
     assert np.nanmax(clean.d2min) < 1e-12
+
+
+def assert_same_fits(a: AffineStep, b: AffineStep) -> None:
+    """Same neighbours and fits, values to the round-off of the summation order: 1e-12 of the
+    scale of F (1); D²_min to 1e-14 d² absolute, the cancellation of its closed form
+    Σ Y·Y − F : Σ Y Xᵀ (~1e-15 Σ Y·Y, whatever the order)."""
+    assert np.array_equal(a.neighbours, b.neighbours)
+    assert np.array_equal(a.ok, b.ok)
+    for name in ("f_xx", "f_xy", "f_yx", "f_yy"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-12, atol=1e-12,
+                                   err_msg=name)
+    np.testing.assert_allclose(a.d2min, b.d2min, rtol=1e-12, atol=1e-14)
+    for convention in ("study", "jop"):
+        np.testing.assert_allclose(a.strain_increment(convention), b.strain_increment(convention),
+                                   rtol=1e-12, atol=1e-13)
+
+
+def test_compiled_fits_match_the_reference_on_a_random_scene() -> None:
+    """Random grains at a packing's density, with sparse ones (no or collinear neighbours, no
+    fit), moved by a random affine map plus a jiggle: the compiled fits are the reference's."""
+    rng = np.random.default_rng(3)
+    dense = rng.uniform(-30.0, 30.0, size=(4000, 2))
+    sparse = rng.uniform([100.0, -300.0], [700.0, 300.0], size=(200, 2))
+    row = np.column_stack([np.arange(5.0) * 1.2 - 500.0, np.full(5, 50.0)])  # collinear
+    p0 = np.concatenate([dense, sparse, row])
+    move = np.eye(2) + 0.05 * rng.standard_normal((2, 2))
+    p1 = p0 @ move.T + 0.02 * rng.standard_normal(p0.shape) + [1.0, 2.0]
+    native, reference = affine_step(p0, p1), ref.affine_step(p0, p1)
+    assert 0.5 * p0.shape[0] < native.ok.sum() < p0.shape[0] - 100
+    assert not native.ok[-5:].any() and native.neighbours[-3] == 2
+    assert_same_fits(native, reference)
+    assert_same_fits(affine_step(p0, p1, cutoff=2.5, threads=1),
+                     ref.affine_step(p0, p1, cutoff=2.5))
+
+
+def test_a_pair_exactly_at_the_cutoff_is_a_neighbour() -> None:
+    """Square lattice of spacing 0.75: the neighbours at 1.5 (exact in binary) count, as in
+    cKDTree.query_pairs (dx² + dy² ≤ cutoff²): 4 at 0.75, 4 at 1.06, 4 at 1.5 for an inner
+    grain; at 1.677 none."""
+    g = np.arange(20) * 0.75
+    p0 = np.column_stack([np.repeat(g, 20), np.tile(g, 20)])
+    p1 = p0 @ np.array([[1.0, 0.02], [0.0, 1.0]]).T
+    native, reference = affine_step(p0, p1), ref.affine_step(p0, p1)
+    assert native.neighbours.max() == 12
+    assert_same_fits(native, reference)
+
+
+def test_native_affine_step_refuses_bad_input() -> None:
+    p = hex_lattice(5.0)
+    with pytest.raises(DatasetError, match="same grains"):
+        affine_step(p, p[:-1])
+    bad = p.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(DatasetError, match=r"p1\[3\].*finite"):
+        affine_step(p, bad)
 
 
 N_FRAMES = 8
@@ -147,6 +215,42 @@ def test_in_the_analysis_and_independent_of_threads(tmp_path: Path) -> None:
     assert off.columns == a.columns and off["d2min"].is_nan().all()
 
 
+def _jiggled_drum(root: Path) -> Path:
+    """A hex lattice sheared a little more each frame with a random jiggle, each grain in the
+    flow (drum-frame u_x > 0) at random frames: resets, skipped pairs and D²_min all occur; two
+    parts per run, so frames are read across files."""
+
+    def fn(x: np.ndarray, z: np.ndarray, rpm: float, run: int, k: int) -> dict[str, Any]:
+        rng = np.random.default_rng(100 * run + k)
+        xs = x + 0.01 * k * z + 0.03 * rng.standard_normal(x.size)
+        zs = z + 0.03 * rng.standard_normal(x.size)
+        return {"X": xs, "Z": zs, "ux": np.where(rng.random(x.size) < 0.2, 1.0, -1.0)}
+
+    return sy.write_lattice_dataset(root, fn, drum=DRUM, runs=2, n_frames=N_FRAMES, kind="hex",
+                                    surface_z_d=-2.0, parts=2)
+
+
+@pytest.mark.parametrize("convention", ["study", "jop"])
+def test_compiled_pass_matches_the_reference(tmp_path: Path, convention: str) -> None:
+    ds = open_dataset(_jiggled_drum(tmp_path / "ds"))
+    info = speed_info(ds, 6.0)
+    info.surface_angle_deg = 22.0
+    info.frames_per_run = {0: N_FRAMES, 1: N_FRAMES}
+    native, meta = lagrangian_fields(ds, {6.0: info}, 1.0, convention=convention, threads=2)
+    reference, rmeta = lagrangian_fields(ds, {6.0: info}, 1.0, convention=convention,
+                                         kernel="reference")
+    assert meta["kernel"] == "native" and rmeta["kernel"] == "reference"
+    assert meta["rows"] == rmeta["rows"] > 0
+    assert native.select("rpm", "ix", "iz").equals(reference.select("rpm", "ix", "iz"))
+    for c in ("deformation_lagrangian", "d2min"):
+        a, b = native[c].to_numpy(), reference[c].to_numpy()
+        assert np.array_equal(np.isnan(a), np.isnan(b)), c
+        assert np.isfinite(a).sum() > 300 and np.nanmax(a) > 1e-4, c
+        # D²_min: the absolute round-off of its closed form (assert_same_fits)
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14 if c == "d2min" else 0.0,
+                                   err_msg=c)
+
+
 def test_bad_input(tmp_path: Path) -> None:
     def fn(x: np.ndarray, z: np.ndarray, rpm: float, run: int, k: int) -> dict[str, Any]:
         keep = np.arange(len(x)) < len(x) - k  # a grain vanishes each frame
@@ -161,6 +265,10 @@ def test_bad_input(tmp_path: Path) -> None:
         lagrangian_fields(ds, {6.0: info}, 1.0, cutoff=-1.0)
     with pytest.raises(ConfigError, match="strain_rate_convention"):
         lagrangian_fields(ds, {6.0: info}, 1.0, convention="x")
+    with pytest.raises(ConfigError, match="kernel"):
+        lagrangian_fields(ds, {6.0: info}, 1.0, kernel="numpy")
+    with pytest.raises(DatasetError, match="hold different grains"):
+        lagrangian_fields(ds, {6.0: info}, 1.0, kernel="reference")
 
 
 def test_transient_correlations() -> None:

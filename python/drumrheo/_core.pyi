@@ -2,8 +2,9 @@
 with every argument and its default. Checked against the built module by
 ``python -m mypy.stubtest drumrheo._core`` (tests/test_imports.py runs it when mypy is installed).
 
-Use the wrappers: `drumrheo.config`, `drumrheo.sim.engine`, `drumrheo.sim.runner` (the engine)
-and `drumrheo.fields.native` (the analysis' field kernel); this layer is thin on purpose.
+Use the wrappers: `drumrheo.config`, `drumrheo.sim.engine`, `drumrheo.sim.runner` (the engine),
+`drumrheo.fields.native` (the analysis' field kernel) and `drumrheo.fields.lagrangian` (its
+Lagrangian pass); this layer is thin on purpose.
 """
 
 import os
@@ -17,10 +18,12 @@ __all__ = [
     "SCHEMA_VERSION",
     "World",
     "__version__",
+    "affine_fits",
     "campaign_identity",
     "checkpoint_progress",
     "config_to_toml",
     "field_sums",
+    "lagrangian_sums",
     "preset_json",
     "preset_names",
     "resolve_config_json",
@@ -113,3 +116,31 @@ def field_sums(
     exact: bool = True,
     threads: int = 0,
 ) -> dict[str, Any]: ...
+
+
+# --- the Lagrangian pass (rust/py/src/lagrangian.rs, rust/fields/src/lagrangian) ------------------
+# affine_fits: "f_xx", "f_xy", "f_yx", "f_yy", "d2min" (NaN without a fit), "neighbours" (int64),
+# "ok" (bool), per grain. lagrangian_sums: "run", "ix", "iz", "n_l", "s_l", "n_d", "s_d" per touched
+# cell of every run, "rows_run", "rows" (grain-rows read per run).
+
+def affine_fits(
+    p0: np.ndarray,
+    p1: np.ndarray,
+    cutoff: float,
+    min_neighbours: int = 3,
+    threads: int = 0,
+) -> dict[str, np.ndarray]: ...
+def lagrangian_sums(
+    runs: Sequence[int],
+    files: Sequence[Sequence[str | os.PathLike[str]]],
+    windows: Sequence[int],
+    mean_diameter: float,
+    e_x: tuple[float, float],
+    e_z: tuple[float, float],
+    cell: float,
+    half: int,
+    factor: float,
+    cutoff: float,
+    min_neighbours: int = 3,
+    threads: int = 0,
+) -> dict[str, np.ndarray]: ...

@@ -26,7 +26,7 @@ fn grains_files(paths: Vec<std::path::PathBuf>, runs: Vec<i64>) -> Result<Vec<Gr
 }
 
 /// Runs `f` without the GIL; Ctrl-C is checked between windows of work items.
-fn detached<T: Send>(
+pub(crate) fn detached<T: Send>(
     py: Python<'_>,
     f: impl FnOnce(&mut dyn FnMut() -> bool) -> std::result::Result<T, KernelError> + Send,
 ) -> Result<T> {

@@ -1,6 +1,6 @@
 //! drumrheo-py: the thin pyo3 module `drumrheo._core`, one file per API area: [`config`],
-//! [`engine`] (the `World` class), [`run`] (one run of the protocol) and [`fields`] (the
-//! analysis kernel).
+//! [`engine`] (the `World` class), [`run`] (one run of the protocol), [`fields`] (the
+//! analysis kernel) and [`lagrangian`] (its Lagrangian pass).
 //!
 //! One idea: convert arguments, release the GIL around long loops (checking for Ctrl-C between
 //! chunks) and map errors at one point, [`Error`] → `PyErr`, onto the classes of
@@ -12,6 +12,7 @@
 mod config;
 mod engine;
 mod fields;
+mod lagrangian;
 mod run;
 
 use numpy::{IntoPyArray, PyArray1};
@@ -99,5 +100,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<engine::PyWorld>()?;
     run::register(m)?;
     fields::register(m)?;
+    lagrangian::register(m)?;
     Ok(())
 }

@@ -1,0 +1,412 @@
+//! The Lagrangian pass of a run: its grains files streamed frame by frame (one chunk of a row
+//! group, the frame being assembled and the previous frame in memory), the affine fit of every
+//! consecutive frame pair, δ_L accumulated and reset per grain, and both binned into the cells of
+//! the analysis frame. The rules are python/drumrheo/fields/lagrangian.py's docstring; the numpy
+//! `run_pass` of lagrangian_reference.py is the same loop, statement for statement.
+
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use super::affine::{affine_step, AffineScratch, GrainFit};
+use crate::dense_grid::MAX_GRID_CELLS;
+use crate::field_sums::KernelError;
+use crate::row_group_columns::{Chunk, ColumnSpec, Kind, ProjectedFile};
+
+type Result<T> = std::result::Result<T, KernelError>;
+
+/// What the pass needs besides the files (lengths in mean diameters unless stated).
+#[derive(Debug, Clone)]
+pub struct LagrangianParams {
+    /// the length unit, m
+    pub mean_diameter: f64,
+    /// the analysis frame's axes in the lab frame (unit vectors)
+    pub e_x: [f64; 2],
+    pub e_z: [f64; 2],
+    /// cell side
+    pub cell: f64,
+    /// cells −half … half along each axis of the analysis frame
+    pub half: i32,
+    /// 1 (study) or 2 (jop): the increment is factor × |dev sym F|
+    pub factor: f64,
+    /// neighbour radius of the fit
+    pub cutoff: f64,
+    pub min_neighbours: u32,
+}
+
+/// One run: its grains files in part order and W, the frame pairs after which δ_L is binned.
+#[derive(Debug, Clone)]
+pub struct RunJob {
+    pub run: i64,
+    pub files: Vec<PathBuf>,
+    pub window: usize,
+}
+
+/// The per-cell sums of a cell: grain-frames with a δ_L and their sum, fits with a D²_min (at
+/// the grain's first-frame cell) and their sum.
+pub const LAGRANGIAN_SLOTS: [&str; 4] = ["n_l", "s_l", "n_d", "s_d"];
+
+/// The sums of one run over the touched cells, in (ix, iz) order, and the grain-rows read.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunSums {
+    pub run: i64,
+    pub rows: u64,
+    pub cells: Vec<(i32, i32, [f64; 4])>,
+}
+
+const FRAME: ColumnSpec = ColumnSpec {
+    name: "frame",
+    kind: Kind::U32,
+};
+const fn f64_column(name: &'static str) -> ColumnSpec {
+    ColumnSpec {
+        name,
+        kind: Kind::F64,
+    }
+}
+const COLUMNS: [ColumnSpec; 5] = [
+    FRAME,
+    f64_column("x"),
+    f64_column("y"),
+    f64_column("vx"),
+    f64_column("vy"),
+];
+const GRAIN: ColumnSpec = ColumnSpec {
+    name: "grain",
+    kind: Kind::U32,
+};
+
+/// The rows of one frame as read (ids −1 where the file has no `grain` column).
+#[derive(Debug, Default)]
+struct FrameRows {
+    frame: u32,
+    id: Vec<i64>,
+    x: Vec<f64>,
+    y: Vec<f64>,
+    vx: Vec<f64>,
+    vy: Vec<f64>,
+}
+
+impl FrameRows {
+    fn clear(&mut self) {
+        self.id.clear();
+        self.x.clear();
+        self.y.clear();
+        self.vx.clear();
+        self.vy.clear();
+    }
+
+    fn extend(&mut self, chunk: &Chunk, has_id: bool, rows: std::ops::Range<usize>) {
+        match has_id {
+            true => {
+                let id = &chunk.u32(5)[rows.clone()];
+                self.id.extend(id.iter().map(|&i| i64::from(i)));
+            }
+            false => self.id.extend(rows.clone().map(|_| -1)),
+        }
+        self.x.extend_from_slice(&chunk.f64(1)[rows.clone()]);
+        self.y.extend_from_slice(&chunk.f64(2)[rows.clone()]);
+        self.vx.extend_from_slice(&chunk.f64(3)[rows.clone()]);
+        self.vy.extend_from_slice(&chunk.f64(4)[rows]);
+    }
+}
+
+/// A processed frame: ids, positions in d and cells, in id order.
+#[derive(Debug, Default)]
+struct Frame {
+    frame: u32,
+    id: Vec<i64>,
+    p: Vec<[f64; 2]>,
+    key: Vec<u32>,
+}
+
+/// The state of a run between frames.
+struct RunPass<'a> {
+    params: &'a LagrangianParams,
+    window: usize,
+    /// the run's directory, for messages
+    place: String,
+    /// n_l, s_l, n_d, s_d per cell, key = (ix + half)(2 half + 1) + iz + half
+    grid: Vec<[f64; 4]>,
+    acc: Vec<f64>,
+    seen: Vec<bool>,
+    was_flowing: Vec<bool>,
+    flowing: Vec<bool>,
+    prev: Option<Frame>,
+    cur: Frame,
+    order: Vec<usize>,
+    pairs_done: usize,
+    rows: u64,
+    scratch: AffineScratch,
+    fits: Vec<GrainFit>,
+}
+
+impl<'a> RunPass<'a> {
+    fn new(params: &'a LagrangianParams, job: &RunJob) -> Self {
+        let w = (2 * params.half + 1) as usize;
+        let place = job
+            .files
+            .first()
+            .and_then(|f| f.parent())
+            .map(|d| d.display().to_string())
+            .unwrap_or_default();
+        RunPass {
+            params,
+            window: job.window,
+            place,
+            grid: vec![[0.0; 4]; w * w],
+            acc: Vec::new(),
+            seen: Vec::new(),
+            was_flowing: Vec::new(),
+            flowing: Vec::new(),
+            prev: None,
+            cur: Frame::default(),
+            order: Vec::new(),
+            pairs_done: 0,
+            rows: 0,
+            scratch: AffineScratch::default(),
+            fits: Vec::new(),
+        }
+    }
+
+    /// Positions, cells and the flowing flag of a frame's rows, in id order.
+    fn load(&mut self, rows: &FrameRows) -> Result<()> {
+        let par = self.params;
+        let n = rows.id.len();
+        self.order.clear();
+        self.order.extend(0..n);
+        // the rows come in id order from the recorder; others are put in it (a stable sort:
+        // repeated ids keep their row order, and then differ from the previous frame's)
+        if n > 0 && rows.id[0] >= 0 && rows.id.windows(2).any(|w| w[1] <= w[0]) {
+            self.order.sort_by_key(|&k| rows.id[k]);
+        }
+        let f = &mut self.cur;
+        f.frame = rows.frame;
+        f.id.clear();
+        f.p.clear();
+        f.key.clear();
+        self.flowing.clear();
+        let (d, h) = (par.mean_diameter, par.half);
+        let w = i64::from(2 * h + 1);
+        for &k in &self.order {
+            let p = [rows.x[k] / d, rows.y[k] / d];
+            if !(p[0].is_finite() && p[1].is_finite()) {
+                return Err(KernelError(format!(
+                    "{}: frame {}: a non-finite grain position (x, y must be finite)",
+                    self.place, rows.frame
+                )));
+            }
+            let xa = p[0] * par.e_x[0] + p[1] * par.e_x[1];
+            let za = p[0] * par.e_z[0] + p[1] * par.e_z[1];
+            let ix = (xa / par.cell + 0.5).floor();
+            let iz = (za / par.cell + 0.5).floor();
+            if ix.abs() > f64::from(h) || iz.abs() > f64::from(h) {
+                return Err(KernelError(format!(
+                    "{}: grain centres beyond {} d of the drum centre (positions must be \
+                     centred on the drum)",
+                    self.place,
+                    f64::from(h) * par.cell
+                )));
+            }
+            f.key
+                .push(((ix as i64 + i64::from(h)) * w + iz as i64 + i64::from(h)) as u32);
+            f.id.push(rows.id[k]);
+            f.p.push(p);
+            // moving downhill in the lab frame: above the interface z₀
+            self.flowing
+                .push(rows.vx[k] * par.e_x[0] + rows.vy[k] * par.e_x[1] > 0.0);
+        }
+        self.rows += n as u64;
+        Ok(())
+    }
+
+    /// One frame: the fit of the pair (previous → this), δ_L and the binning.
+    fn frame(&mut self, rows: &FrameRows) -> Result<()> {
+        self.load(rows)?;
+        let n = self.cur.id.len();
+        match &self.prev {
+            None => {
+                self.acc = vec![0.0; n];
+                self.seen = vec![false; n];
+                self.was_flowing = vec![false; n];
+            }
+            Some(prev) => {
+                if prev.id != self.cur.id {
+                    return Err(KernelError(format!(
+                        "{}: frames {} and {} hold different grains (the Lagrangian pass \
+                         follows every grain)",
+                        self.place, prev.frame, self.cur.frame
+                    )));
+                }
+                let par = self.params;
+                affine_step(
+                    &prev.p,
+                    &self.cur.p,
+                    par.cutoff,
+                    par.min_neighbours,
+                    &mut self.scratch,
+                    &mut self.fits,
+                );
+                for ((fit, &key), (acc, &was)) in self
+                    .fits
+                    .iter()
+                    .zip(&prev.key)
+                    .zip(self.acc.iter_mut().zip(&self.was_flowing))
+                {
+                    if fit.ok {
+                        let c = &mut self.grid[key as usize];
+                        c[2] += 1.0;
+                        c[3] += fit.d2min;
+                    }
+                    // the step in which a grain leaves the flow is mostly flow: not counted
+                    if !was {
+                        *acc += fit.increment(par.factor);
+                    }
+                }
+                self.pairs_done += 1;
+            }
+        }
+        // in the flow δ_L restarts; only grains seen to leave the flow have a known δ_L
+        for k in 0..n {
+            if self.flowing[k] {
+                self.acc[k] = 0.0;
+                self.seen[k] = true;
+            }
+        }
+        std::mem::swap(&mut self.was_flowing, &mut self.flowing);
+        if self.prev.is_some() && self.pairs_done >= self.window {
+            for k in 0..n {
+                if self.seen[k] {
+                    let c = &mut self.grid[self.cur.key[k] as usize];
+                    c[0] += 1.0;
+                    c[1] += self.acc[k];
+                }
+            }
+        }
+        let spent = self.prev.replace(std::mem::take(&mut self.cur));
+        self.cur = spent.unwrap_or_default();
+        Ok(())
+    }
+
+    fn finish(self, run: i64) -> RunSums {
+        let h = self.params.half;
+        let w = 2 * h + 1;
+        let cells = self
+            .grid
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| c[0] > 0.0 || c[2] > 0.0)
+            .map(|(k, c)| {
+                let k = k as i32;
+                (k / w - h, k % w - h, *c)
+            })
+            .collect();
+        RunSums {
+            run,
+            rows: self.rows,
+            cells,
+        }
+    }
+}
+
+fn err_at(path: &Path, what: impl std::fmt::Display) -> KernelError {
+    KernelError(format!("{}: {what}", path.display()))
+}
+
+/// Opens a grains file with the pass' columns, `grain` too when the file has it.
+fn open(path: &Path) -> Result<(ProjectedFile, bool)> {
+    let pf = ProjectedFile::open(path, &COLUMNS).map_err(|e| err_at(path, e))?;
+    let top = pf.meta.file_metadata().schema_descr().root_schema();
+    if !top.get_fields().iter().any(|f| f.name() == GRAIN.name) {
+        return Ok((pf, false));
+    }
+    let mut specs = COLUMNS.to_vec();
+    specs.push(GRAIN);
+    let pf = ProjectedFile::open(path, &specs).map_err(|e| err_at(path, e))?;
+    Ok((pf, true))
+}
+
+/// The pass over one run; `stop` (Ctrl-C) is looked at between frames.
+pub fn run_sums(job: &RunJob, params: &LagrangianParams, stop: &AtomicBool) -> Result<RunSums> {
+    let mut pass = RunPass::new(params, job);
+    let mut rows = FrameRows::default();
+    let mut started = false;
+    for path in &job.files {
+        let (pf, has_id) = open(path)?;
+        let file = File::open(path).map_err(|e| err_at(path, format!("cannot open ({e})")))?;
+        for g in 0..pf.num_row_groups() {
+            // an error of the pass (not of the reading) is kept whole, not prefixed by the file
+            let mut failed: Option<KernelError> = None;
+            let read = pf.read_row_group(&file, g, |chunk| {
+                let frame = chunk.u32(0);
+                let mut s = 0;
+                while s < chunk.len() {
+                    let f = frame[s];
+                    let e = s + frame[s..].iter().take_while(|&&g| g == f).count();
+                    if started && f != rows.frame {
+                        if f < rows.frame {
+                            return Err("frames out of order (the Lagrangian pass needs each \
+                                        run's grain rows in nondecreasing frame order)"
+                                .into());
+                        }
+                        if stop.load(Ordering::Relaxed) {
+                            failed = Some(KernelError("interrupted".into()));
+                            return Err(String::new());
+                        }
+                        if let Err(e) = pass.frame(&rows) {
+                            failed = Some(e);
+                            return Err(String::new());
+                        }
+                        rows.clear();
+                    }
+                    started = true;
+                    rows.frame = f;
+                    rows.extend(chunk, has_id, s..e);
+                    s = e;
+                }
+                Ok(())
+            });
+            if let Some(e) = failed {
+                return Err(e);
+            }
+            read.map_err(|e| err_at(path, e))?;
+        }
+    }
+    if started {
+        pass.frame(&rows)?;
+    }
+    Ok(pass.finish(job.run))
+}
+
+/// Checks the parameters: one line naming the one at fault.
+pub fn check_params(p: &LagrangianParams) -> Result<()> {
+    let positive = |name: &str, v: f64| {
+        if v > 0.0 && v.is_finite() {
+            Ok(())
+        } else {
+            Err(KernelError(format!(
+                "{name} = {v}: expected a finite value > 0"
+            )))
+        }
+    };
+    positive("mean_diameter", p.mean_diameter)?;
+    positive("cell", p.cell)?;
+    positive("cutoff", p.cutoff)?;
+    positive("factor", p.factor)?;
+    let cells = (2 * i64::from(p.half) + 1).pow(2);
+    if p.half < 0 || cells > MAX_GRID_CELLS as i64 {
+        return Err(KernelError(format!(
+            "half = {}: expected 0 … {} (cells per axis 2 half + 1)",
+            p.half,
+            ((MAX_GRID_CELLS as f64).sqrt() as i64 - 1) / 2
+        )));
+    }
+    for (name, e) in [("e_x", p.e_x), ("e_z", p.e_z)] {
+        if !(e[0].is_finite() && e[1].is_finite()) {
+            return Err(KernelError(format!(
+                "{name} = {e:?}: expected finite components"
+            )));
+        }
+    }
+    Ok(())
+}
