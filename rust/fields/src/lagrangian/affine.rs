@@ -98,32 +98,67 @@ pub fn affine_step(
     }
 }
 
+/// Neighbours gathered before their products are summed (a dense packing has ~6 within 1.5 d;
+/// more are summed in batches, in the same order).
+const BATCH: usize = 32;
+
+/// The sums of the fit: Σ X Xᵀ (xx, xy, yy), Σ Y Xᵀ (xx, xy, yx, yy), Σ Y·Y.
+#[derive(Default)]
+struct Sums {
+    a: [f64; 3],
+    b: [f64; 4],
+    yy: f64,
+}
+
+impl Sums {
+    /// Adds the products of the neighbours `nb` (sorted positions) of the grain at `me`.
+    #[inline(always)]
+    fn add(&mut self, s: &[[f64; 4]], me: &[f64; 4], nb: &[u32]) {
+        for &j in nb {
+            let q = &s[j as usize];
+            let (x0, x1) = (q[0] - me[0], q[1] - me[1]);
+            let (y0, y1) = (q[2] - me[2], q[3] - me[3]);
+            self.a[0] += x0 * x0;
+            self.a[1] += x0 * x1;
+            self.a[2] += x1 * x1;
+            self.b[0] += y0 * x0;
+            self.b[1] += y0 * x1;
+            self.b[2] += y1 * x0;
+            self.b[3] += y1 * x1;
+            self.yy += y0 * y0 + y1 * y1;
+        }
+    }
+}
+
 #[inline]
 fn fit_one(cells: &CellList, s: &[[f64; 4]], k: usize, c2: f64, min_neighbours: u32) -> GrainFit {
     let me = s[k];
     let at0 = [me[0], me[1]];
-    let (mut a_xx, mut a_xy, mut a_yy) = (0.0, 0.0, 0.0);
-    let (mut b_xx, mut b_xy, mut b_yx, mut b_yy) = (0.0, 0.0, 0.0, 0.0);
-    let mut yy = 0.0;
+    // the candidates that pass the cutoff are gathered without a branch (about one in four
+    // passes, which a branch would mispredict), then summed
+    let mut nb = [0u32; BATCH];
+    let mut m = 0;
+    let mut sums = Sums::default();
     let mut n = 0u32;
     for range in cells.candidates(k) {
-        for (j, q) in s[range.clone()].iter().enumerate() {
-            if range.start + j == k || !within(&[q[0], q[1]], &at0, c2) {
-                continue;
+        for j in range {
+            let q = &s[j];
+            nb[m] = j as u32;
+            m += usize::from(within(&[q[0], q[1]], &at0, c2) & (j != k));
+            if m == BATCH {
+                sums.add(s, &me, &nb);
+                n += BATCH as u32;
+                m = 0;
             }
-            let (x0, x1) = (q[0] - me[0], q[1] - me[1]);
-            let (y0, y1) = (q[2] - me[2], q[3] - me[3]);
-            a_xx += x0 * x0;
-            a_xy += x0 * x1;
-            a_yy += x1 * x1;
-            b_xx += y0 * x0;
-            b_xy += y0 * x1;
-            b_yx += y1 * x0;
-            b_yy += y1 * x1;
-            yy += y0 * y0 + y1 * y1;
-            n += 1;
         }
     }
+    sums.add(s, &me, &nb[..m]);
+    n += m as u32;
+    let Sums {
+        a: [a_xx, a_xy, a_yy],
+        b: [b_xx, b_xy, b_yx, b_yy],
+        yy,
+    } = sums;
     let det = a_xx * a_yy - a_xy * a_xy;
     let half_trace = 0.5 * (a_xx + a_yy);
     let conditioned = n >= min_neighbours && det > 1e-6 * (half_trace * half_trace);
@@ -255,5 +290,51 @@ mod tests {
                 .install(|| fits(&p0, &p1))
         };
         assert_eq!(run(1), run(3));
+    }
+}
+#[cfg(test)]
+mod scratch_timing {
+    use super::*;
+    #[test]
+    #[ignore]
+    fn timing() {
+        let h = 3f64.sqrt() / 2.0;
+        let p0: Vec<[f64; 2]> = (0..64)
+            .flat_map(|r| {
+                (0..131).map(move |c| {
+                    [
+                        c as f64 + 0.5 * (r % 2) as f64 + 0.01 * ((r * c) as f64).sin(),
+                        r as f64 * h,
+                    ]
+                })
+            })
+            .collect();
+        let p1 = p0.clone();
+        let mut s = AffineScratch::default();
+        let mut out = Vec::new();
+        for threads in [1, 2] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                for _ in 0..3 {
+                    let t = std::time::Instant::now();
+                    for _ in 0..20 {
+                        affine_step(&p0, &p1, 1.5, 3, &mut s, &mut out);
+                    }
+                    eprintln!(
+                        "threads {threads}: {:?} per step of {}",
+                        t.elapsed() / 20,
+                        p0.len()
+                    );
+                    let t = std::time::Instant::now();
+                    for _ in 0..20 {
+                        s.cells.build(&p0, 1.5);
+                    }
+                    eprintln!("  build {:?}", t.elapsed() / 20);
+                }
+            });
+        }
     }
 }

@@ -198,9 +198,8 @@ impl<'a> RunPass<'a> {
             }
             let xa = p[0] * par.e_x[0] + p[1] * par.e_x[1];
             let za = p[0] * par.e_z[0] + p[1] * par.e_z[1];
-            let ix = (xa / par.cell + 0.5).floor();
-            let iz = (za / par.cell + 0.5).floor();
-            if ix.abs() > f64::from(h) || iz.abs() > f64::from(h) {
+            let (ix, iz) = (floor(xa / par.cell + 0.5), floor(za / par.cell + 0.5));
+            if ix.abs() > i64::from(h) || iz.abs() > i64::from(h) {
                 return Err(KernelError(format!(
                     "{}: grain centres beyond {} d of the drum centre (positions must be \
                      centred on the drum)",
@@ -209,7 +208,7 @@ impl<'a> RunPass<'a> {
                 )));
             }
             f.key
-                .push(((ix as i64 + i64::from(h)) * w + iz as i64 + i64::from(h)) as u32);
+                .push(((ix + i64::from(h)) * w + iz + i64::from(h)) as u32);
             f.id.push(rows.id[k]);
             f.p.push(p);
             // moving downhill in the lab frame: above the interface z₀
@@ -306,6 +305,18 @@ impl<'a> RunPass<'a> {
             rows: self.rows,
             cells,
         }
+    }
+}
+
+/// ⌊v⌋ for a finite v (saturating beyond ±2⁶³, which the grid check then refuses): exact, as
+/// numpy's `floor`, and inline where `f64::floor` is a libm call on the baseline x86-64 target.
+#[inline(always)]
+fn floor(v: f64) -> i64 {
+    let t = v as i64;
+    if (t as f64) > v {
+        t - 1
+    } else {
+        t
     }
 }
 
