@@ -50,6 +50,7 @@ import polars as pl
 from drumrheo.data.dataset import Dataset
 from drumrheo.data.paths import run_of_part
 from drumrheo.errors import ConfigError
+from drumrheo.fields import native
 from drumrheo.fields.sums import SpeedInfo
 
 LAGRANGIAN_COLUMNS = ("deformation_lagrangian", "d2min")
@@ -87,11 +88,7 @@ def affine_step(p0: np.ndarray, p1: np.ndarray, cutoff: float = CUTOFF_D,
     ((N, 2) arrays, same grains in the same order; neighbours taken at ``p0``), by the compiled
     kernel (rust/fields/src/lagrangian; ``threads`` threads, 0 = all cores);
     `lagrangian_reference.affine_step` is the same in numpy."""
-    from drumrheo import _core
-
-    out = _core.affine_fits(np.ascontiguousarray(p0, dtype=np.float64),
-                            np.ascontiguousarray(p1, dtype=np.float64), float(cutoff),
-                            min_neighbours, threads)
+    out = native.affine_fits(p0, p1, cutoff, min_neighbours, threads)
     return AffineStep(out["f_xx"], out["f_xy"], out["f_yx"], out["f_yy"], out["d2min"],
                       out["neighbours"], out["ok"])
 
@@ -154,19 +151,15 @@ def _native(jobs: Sequence[tuple[float, SpeedInfo, int, list[Path], int]], cell:
             convention: str, cutoff: float, threads: int) -> tuple[list[pl.DataFrame], int]:
     """Per-run cell sums (run, ix, iz, n_l, s_l, n_d, s_d, rpm) by the compiled pass, one call
     per speed (its runs in parallel), and the grain-rows read."""
-    from drumrheo import _core
-
     tables = []
     rows = 0
     for rpm in dict.fromkeys(job[0] for job in jobs):
         mine = [job for job in jobs if job[0] == rpm]
         info = mine[0][1]
-        e_x, e_z = info.basis()
-        out = _core.lagrangian_sums(
-            [run for _, _, run, _, _ in mine], [[str(f) for f in files] for *_, files, _ in mine],
-            [lookback_frames(n) for *_, n in mine], info.mean_diameter,
-            (float(e_x[0]), float(e_x[1])), (float(e_z[0]), float(e_z[1])), cell,
-            grid_half(info, cell), _CONVENTION[convention], cutoff, MIN_NEIGHBOURS, threads)
+        out = native.lagrangian_sums(
+            [run for _, _, run, _, _ in mine], [files for *_, files, _ in mine],
+            [lookback_frames(n) for *_, n in mine], info, cell, grid_half(info, cell),
+            _CONVENTION[convention], cutoff, MIN_NEIGHBOURS, threads)
         rows += int(out["rows"].sum())
         tables.append(pl.DataFrame({
             "run": out["run"], "ix": out["ix"], "iz": out["iz"],

@@ -4,8 +4,9 @@ the files.
 It reads the Parquet files itself (the parquet crate's column readers, projected columns, one work
 item per row group, partial sums merged in a fixed order, so its result does not depend on the
 number of threads) and returns the same tables as `drumrheo.fields.reference`. This is the only
-module of the analysis that touches `drumrheo._core`, and only its field kernel (never the
-engine).
+module of the analysis that touches `drumrheo._core`, and only its field kernel and its
+Lagrangian pass (rust/fields/src/lagrangian, for `drumrheo.fields.lagrangian`), never the
+engine.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
 import polars as pl
 
 from drumrheo.data.dataset import Dataset
@@ -61,3 +63,26 @@ def field_sums(files: Sequence[Path], info: SpeedInfo, cell: float, exact: bool,
     raw = pl.DataFrame({k: out[k] for k in ("run", "ix", "iz", *RAW_COLUMNS, *OVERLAP_COLUMNS)})
     return raw.with_columns(pl.col("n").cast(pl.UInt32))
 
+
+def affine_fits(p0: np.ndarray, p1: np.ndarray, cutoff: float, min_neighbours: int,
+                threads: int) -> dict[str, np.ndarray]:
+    """The compiled per-grain affine fits of one frame pair (`lagrangian.affine_step`)."""
+    from drumrheo import _core
+
+    return _core.affine_fits(np.ascontiguousarray(p0, dtype=np.float64),
+                             np.ascontiguousarray(p1, dtype=np.float64), float(cutoff),
+                             min_neighbours, threads)
+
+
+def lagrangian_sums(runs: Sequence[int], files: Sequence[Sequence[Path]], windows: Sequence[int],
+                    info: SpeedInfo, cell: float, half: int, factor: float, cutoff: float,
+                    min_neighbours: int, threads: int) -> dict[str, np.ndarray]:
+    """The compiled Lagrangian pass over runs of one speed (`lagrangian.lagrangian_fields`):
+    per-cell sums of every run, and the grain-rows read per run."""
+    from drumrheo import _core
+
+    e_x, e_z = info.basis()
+    return _core.lagrangian_sums(
+        list(runs), [[str(f) for f in fs] for fs in files], list(windows), info.mean_diameter,
+        (float(e_x[0]), float(e_x[1])), (float(e_z[0]), float(e_z[1])), cell, half, factor,
+        cutoff, min_neighbours, threads)
