@@ -91,8 +91,8 @@ def grain_scale_fields(
     ``threads``
     threads, 0 = all cores) or ``"polars"`` (the reference expressions); see :func:`accumulate`.
     ``speeds`` restricts the fields to these speeds of the dataset (default: all).
-    ``lagrangian`` adds the columns of the Lagrangian pass (`drumrheo.fields.lagrangian`,
-    ``threads`` runs at once); without it they are NaN.
+    ``lagrangian`` adds the columns of the Lagrangian pass (`drumrheo.fields.lagrangian`, its
+    compiled kernel whatever ``kernel``, on ``threads`` threads); without it they are NaN.
     """
     if strain_rate_convention not in CONVENTION_FACTOR:
         raise ConfigError(

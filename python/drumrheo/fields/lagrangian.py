@@ -5,10 +5,10 @@ Each run's frames are streamed in order (one row group plus the previous frame i
 every grain and every pair of consecutive frames k → k+1:
 
 - neighbours: the grains whose centres are within ``cutoff`` (1.5 mean diameters) of its own at
-  frame k (scipy's cKDTree on all grains of the frame at once);
+  frame k: with dx, dy the f64 differences of the centres in mean diameters, dx² + dy² ≤
+  cutoff² (scipy's `cKDTree.query_pairs` rule; a pair exactly at the cutoff is a neighbour);
 - best-fit local affine map F (Falk & Langer 1998): with X_n, Y_n the neighbours' relative
-  positions at k and k+1, F = (Σ Y Xᵀ)(Σ X Xᵀ)⁻¹ — batched 2×2 least squares over every grain
-  at once with np.bincount, no per-grain loop;
+  positions at k and k+1, F = (Σ Y Xᵀ)(Σ X Xᵀ)⁻¹ (closed-form 2×2 least squares);
 - non-affine residual D²_min = Σ |Y_n − F X_n|², reported per neighbour and in d²;
 - strain increment: the norm of the symmetric deviatoric part of F,
   ½ √((F_xx − F_yy)² + (F_xy + F_yx)²) (× 2 in the "jop" convention), which equals half the
@@ -33,6 +33,14 @@ D²_min.
 Both are binned like the Eulerian fields, by grain centre in the cells of the analysis frame:
 `deformation_lagrangian` (mean δ_L over the grain-frames of a cell) and `d2min` (mean D²_min of
 the pairs k → k+1, at the grain's frame-k position).
+
+Two implementations (``kernel``): ``"native"``, the default, compiled (rust/fields/src/lagrangian
+through `drumrheo.fields.native`: a cell-list neighbour search and each grain's fit in one loop,
+rayon-parallel, the Parquet files read there), and ``"reference"``, numpy and cKDTree
+(`drumrheo.fields.lagrangian_reference`: batched fits over every grain with np.bincount). Same
+neighbours, formulas and rules; they agree to the round-off of the summation order (~1e-15
+relative; D²_min ~1e-15 of Σ Y·Y absolute, its closed form's cancellation), about 15× apart in
+speed (benchmarks/README.md, Lagrangian).
 """
 
 from __future__ import annotations
