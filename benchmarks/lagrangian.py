@@ -91,10 +91,11 @@ def main() -> None:
               f"rows/CPU-s (load {min(loads):.1f}-{max(loads):.1f})")
     print(f"native / reference at 2 threads: "
           f"{medians[('reference', 2)] / medians[('native', 2)]:.1f}x (median wall)")
-    a, b = tables["native"], tables["reference"]
-    worst = max(float(np.nanmax(np.abs(a[c].to_numpy() / b[c].to_numpy() - 1.0)))
-                for c in ("deformation_lagrangian",))
-    print(f"native vs reference: max relative difference of deformation_lagrangian {worst:.1e}")
+    a, b = (tables[k]["deformation_lagrangian"].to_numpy() for k in ("native", "reference"))
+    both = np.isfinite(a) & np.isfinite(b) & (b != 0)
+    worst = float(np.max(np.abs(a[both] / b[both] - 1.0), initial=0.0))
+    print(f"native vs reference: max relative difference of deformation_lagrangian {worst:.1e} "
+          f"({both.sum()} cells)")
 
     frames = ref.iter_frames(ds.files("grains", 6.0)[:1])
     (_, _, p, _), (_, _, q, _) = next(frames), next(frames)

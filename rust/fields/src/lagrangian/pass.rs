@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use super::affine::{affine_step, AffineScratch, GrainFit};
-use crate::dense_grid::MAX_GRID_CELLS;
+use crate::dense_grid::{DenseGrid, MAX_GRID_CELLS};
 use crate::field_sums::KernelError;
 use crate::row_group_columns::{Chunk, ColumnSpec, Kind, ProjectedFile};
 
@@ -111,13 +111,13 @@ impl FrameRows {
     }
 }
 
-/// A processed frame: ids, positions in d and cells, in id order.
+/// A processed frame: ids, positions in d and cells (ix, iz), in id order.
 #[derive(Debug, Default)]
 struct Frame {
     frame: u32,
     id: Vec<i64>,
     p: Vec<[f64; 2]>,
-    key: Vec<u32>,
+    cell: Vec<[i32; 2]>,
 }
 
 /// The state of a run between frames.
@@ -126,8 +126,10 @@ struct RunPass<'a> {
     window: usize,
     /// the run's directory, for messages
     place: String,
-    /// n_l, s_l, n_d, s_d per cell, key = (ix + half)(2 half + 1) + iz + half
-    grid: Vec<[f64; 4]>,
+    /// additions, n_l, s_l, n_d, s_d per cell (ix, iz), on the box of the cells touched: the
+    /// half-drum's ~10⁴ cells stay in cache, where the box of ±half (4× the drum's diameter
+    /// squared) would not
+    grid: DenseGrid<5>,
     acc: Vec<f64>,
     seen: Vec<bool>,
     was_flowing: Vec<bool>,
@@ -143,7 +145,6 @@ struct RunPass<'a> {
 
 impl<'a> RunPass<'a> {
     fn new(params: &'a LagrangianParams, job: &RunJob) -> Self {
-        let w = (2 * params.half + 1) as usize;
         let place = job
             .files
             .first()
@@ -154,7 +155,7 @@ impl<'a> RunPass<'a> {
             params,
             window: job.window,
             place,
-            grid: vec![[0.0; 4]; w * w],
+            grid: DenseGrid::default(),
             acc: Vec::new(),
             seen: Vec::new(),
             was_flowing: Vec::new(),
@@ -184,10 +185,10 @@ impl<'a> RunPass<'a> {
         f.frame = rows.frame;
         f.id.clear();
         f.p.clear();
-        f.key.clear();
+        f.cell.clear();
         self.flowing.clear();
         let (d, h) = (par.mean_diameter, par.half);
-        let w = i64::from(2 * h + 1);
+        let (mut lo, mut hi) = ([i32::MAX; 2], [i32::MIN; 2]);
         for &k in &self.order {
             let p = [rows.x[k] / d, rows.y[k] / d];
             if !(p[0].is_finite() && p[1].is_finite()) {
@@ -207,8 +208,13 @@ impl<'a> RunPass<'a> {
                     f64::from(h) * par.cell
                 )));
             }
-            f.key
-                .push(((ix + i64::from(h)) * w + iz + i64::from(h)) as u32);
+            // |ix|, |iz| ≤ half < 2³⁰ (check_params)
+            let c = [ix as i32, iz as i32];
+            for a in 0..2 {
+                lo[a] = lo[a].min(c[a]);
+                hi[a] = hi[a].max(c[a]);
+            }
+            f.cell.push(c);
             f.id.push(rows.id[k]);
             f.p.push(p);
             // moving downhill in the lab frame: above the interface z₀
@@ -216,7 +222,9 @@ impl<'a> RunPass<'a> {
                 .push(rows.vx[k] * par.e_x[0] + rows.vy[k] * par.e_x[1] > 0.0);
         }
         self.rows += n as u64;
-        Ok(())
+        self.grid
+            .cover(lo[0], hi[0], lo[1], hi[1])
+            .map_err(|e| KernelError(format!("{}: {e}", self.place)))
     }
 
     /// One frame: the fit of the pair (previous → this), δ_L and the binning.
@@ -246,16 +254,18 @@ impl<'a> RunPass<'a> {
                     &mut self.scratch,
                     &mut self.fits,
                 );
-                for ((fit, &key), (acc, &was)) in self
+                for ((fit, &[i, j]), (acc, &was)) in self
                     .fits
                     .iter()
-                    .zip(&prev.key)
+                    .zip(&prev.cell)
                     .zip(self.acc.iter_mut().zip(&self.was_flowing))
                 {
                     if fit.ok {
-                        let c = &mut self.grid[key as usize];
-                        c[2] += 1.0;
-                        c[3] += fit.d2min;
+                        let k = self.grid.index(i, j);
+                        let c = &mut self.grid.cells_mut()[k];
+                        c[0] += 1.0;
+                        c[3] += 1.0;
+                        c[4] += fit.d2min;
                     }
                     // the step in which a grain leaves the flow is mostly flow: not counted
                     if !was {
@@ -276,9 +286,12 @@ impl<'a> RunPass<'a> {
         if self.prev.is_some() && self.pairs_done >= self.window {
             for k in 0..n {
                 if self.seen[k] {
-                    let c = &mut self.grid[self.cur.key[k] as usize];
+                    let [i, j] = self.cur.cell[k];
+                    let at = self.grid.index(i, j);
+                    let c = &mut self.grid.cells_mut()[at];
                     c[0] += 1.0;
-                    c[1] += self.acc[k];
+                    c[1] += 1.0;
+                    c[2] += self.acc[k];
                 }
             }
         }
@@ -288,17 +301,10 @@ impl<'a> RunPass<'a> {
     }
 
     fn finish(self, run: i64) -> RunSums {
-        let h = self.params.half;
-        let w = 2 * h + 1;
         let cells = self
             .grid
-            .iter()
-            .enumerate()
-            .filter(|(_, c)| c[0] > 0.0 || c[2] > 0.0)
-            .map(|(k, c)| {
-                let k = k as i32;
-                (k / w - h, k % w - h, *c)
-            })
+            .touched()
+            .map(|(i, j, c)| (i, j, [c[1], c[2], c[3], c[4]]))
             .collect();
         RunSums {
             run,
