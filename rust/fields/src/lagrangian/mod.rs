@@ -96,15 +96,20 @@ pub fn lagrangian_sums(
     let pool = pool(threads)?;
     let stop = AtomicBool::new(false);
     let done = std::thread::scope(|s| {
-        let worker = s.spawn(|| {
-            pool.install(|| {
+        let (tx, rx) = std::sync::mpsc::channel::<()>();
+        let (pool, stop) = (&pool, &stop);
+        let worker = s.spawn(move || {
+            let out = pool.install(|| {
                 jobs.par_iter()
-                    .map(|job| run_sums(job, params, &stop))
+                    .map(|job| run_sums(job, params, stop))
                     .collect::<Vec<_>>()
-            })
+            });
+            // wakes the caller at once; a panic drops `tx`, which wakes it too
+            let _ = tx.send(());
+            out
         });
-        while !worker.is_finished() {
-            std::thread::sleep(std::time::Duration::from_millis(20));
+        let tick = std::time::Duration::from_millis(20);
+        while let Err(std::sync::mpsc::RecvTimeoutError::Timeout) = rx.recv_timeout(tick) {
             if !stop.load(Ordering::Relaxed) && !keep_going() {
                 stop.store(true, Ordering::Relaxed);
             }
