@@ -39,8 +39,8 @@ through `drumrheo.fields.native`: a cell-list neighbour search and each grain's 
 rayon-parallel, the Parquet files read there), and ``"reference"``, numpy and cKDTree
 (`drumrheo.fields.lagrangian_reference`: batched fits over every grain with np.bincount). Same
 neighbours, formulas and rules; they agree to the round-off of the summation order (~1e-15
-relative; D²_min ~1e-15 of Σ Y·Y absolute, its closed form's cancellation), about 15× apart in
-speed (benchmarks/README.md, Lagrangian).
+relative; D²_min ~1e-15 of Σ Y·Y absolute, its closed form's cancellation); the compiled pass
+takes about a quarter of the reference's CPU per row (benchmarks/README.md, Lagrangian).
 """
 
 from __future__ import annotations

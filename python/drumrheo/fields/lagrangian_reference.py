@@ -1,8 +1,8 @@
 """The reference implementation of the Lagrangian pass (`drumrheo.fields.lagrangian`, whose
 docstring has the method): numpy and scipy's cKDTree, frame by frame. The compiled pass
 (rust/fields/src/lagrangian) computes the same neighbours, formulas and rules; the two agree to
-the round-off of the summation order (tests/test_lagrangian.py). About ten times slower
-(benchmarks/README.md, Lagrangian); `lagrangian_fields(..., kernel="reference")` runs it.
+the round-off of the summation order (tests/test_lagrangian.py) at about four times its CPU
+per row (benchmarks/README.md, Lagrangian); `lagrangian_fields(..., kernel="reference")` runs it.
 
 Neighbours are the pairs scipy's `cKDTree.query_pairs(cutoff)` returns: dx² + dy² ≤ cutoff²
 (in mean diameters, with dx, dy the f64 differences of the coordinates), a pair exactly at the

@@ -13,7 +13,8 @@
 //!
 //! Why compiled: the numpy formulation pays a tree build and query (~0.9 µs a grain-row) and some
 //! twenty passes over the pair arrays with `bincount` (~1 µs) per frame pair; here a grain's fit
-//! is one loop over its ~25 candidates in cache (benchmarks/README.md, Lagrangian).
+//! is one loop over its ~23 candidates in cache, and the files are read here too, so no frame
+//! crosses into Python (benchmarks/README.md, Lagrangian: ~4× less CPU per row).
 //!
 //! Runs are computed in parallel (rayon) and each run's frames in order, so the result does not
 //! depend on the number of threads.
