@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 import polars as pl
+import pyarrow as pa
+import pyarrow.parquet as pq
 import pytest
 
 from drumrheo.data import synthetic as sy
@@ -249,6 +251,39 @@ def test_compiled_pass_matches_the_reference(tmp_path: Path, convention: str) ->
         # D²_min: the absolute round-off of its closed form (assert_same_fits)
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14 if c == "d2min" else 0.0,
                                    err_msg=c)
+
+
+def _rewrite(path: Path, order: np.ndarray) -> None:
+    """The grains file ``path`` with its rows in ``order`` (same schema and metadata)."""
+    t = pq.read_table(path)
+    pq.write_table(t.take(pa.array(order)), path)
+
+
+def test_rows_out_of_id_order_and_frames_out_of_order(tmp_path: Path) -> None:
+    root = _jiggled_drum(tmp_path / "ds")
+    ds = open_dataset(root)
+    info = speed_info(ds, 6.0)
+    info.surface_angle_deg = 22.0
+    info.frames_per_run = {0: N_FRAMES, 1: N_FRAMES}
+    want = lagrangian_fields(ds, {6.0: info}, 1.0)[0]
+    # the rows of every frame shuffled: both kernels put them back in grain order
+    path = ds.files("grains", 6.0)[0]
+    frame = pq.read_table(path, columns=["frame"])["frame"].to_numpy()
+    rng = np.random.default_rng(5)
+    shuffled = np.lexsort((rng.random(frame.size), frame))
+    _rewrite(path, shuffled)
+    ds = open_dataset(root)
+    for kernel in ("native", "reference"):
+        got = lagrangian_fields(ds, {6.0: info}, 1.0, kernel=kernel)[0]
+        for c in ("deformation_lagrangian", "d2min"):
+            np.testing.assert_allclose(got[c].to_numpy(), want[c].to_numpy(), rtol=1e-12,
+                                       atol=1e-14, err_msg=f"{kernel} {c}")
+    # frames in decreasing order: refused, naming the file
+    _rewrite(path, np.argsort(-frame.astype(np.int64), kind="stable"))
+    ds = open_dataset(root)
+    for kernel in ("native", "reference"):
+        with pytest.raises(DatasetError, match=f"{path.name}: frames out of order"):
+            lagrangian_fields(ds, {6.0: info}, 1.0, kernel=kernel)
 
 
 def test_bad_input(tmp_path: Path) -> None:

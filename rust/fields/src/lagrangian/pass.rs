@@ -427,3 +427,72 @@ pub fn check_params(p: &LagrangianParams) -> Result<()> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params() -> LagrangianParams {
+        LagrangianParams {
+            mean_diameter: 3.3e-3,
+            e_x: [1.0, 0.0],
+            e_z: [0.0, 1.0],
+            cell: 1.0,
+            half: 140,
+            factor: 1.0,
+            cutoff: 1.5,
+            min_neighbours: 3,
+        }
+    }
+
+    #[test]
+    fn bad_parameters_are_named() {
+        let mut p = params();
+        p.cell = 0.0;
+        assert!(check_params(&p).unwrap_err().0.starts_with("cell = 0"));
+        let mut p = params();
+        p.half = 5000;
+        assert!(check_params(&p).unwrap_err().0.starts_with("half = 5000"));
+        let mut p = params();
+        p.e_z = [f64::NAN, 1.0];
+        assert!(check_params(&p).unwrap_err().0.starts_with("e_z"));
+        assert!(check_params(&params()).is_ok());
+    }
+
+    /// A missing file fails with its path, whichever run it is in; the runs before it are not
+    /// reported instead.
+    #[test]
+    fn a_missing_file_is_named() {
+        let job = |run, name: &str| RunJob {
+            run,
+            files: vec![PathBuf::from(name)],
+            window: 1,
+        };
+        let jobs = [
+            job(0, "/nonexistent/a.parquet"),
+            job(1, "/nonexistent/b.parquet"),
+        ];
+        let err = super::super::lagrangian_sums(&jobs, &params(), 2, &mut || true).unwrap_err();
+        assert!(
+            err.0.starts_with("/nonexistent/a.parquet: cannot open"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn floor_is_exact() {
+        for v in [
+            -2.5,
+            -2.0,
+            -1e-300,
+            -0.0,
+            0.0,
+            0.5,
+            1.0 - 1e-16,
+            3.0,
+            1e15 + 0.5,
+        ] {
+            assert_eq!(floor(v), v.floor() as i64, "{v}");
+        }
+    }
+}
