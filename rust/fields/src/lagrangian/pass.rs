@@ -200,7 +200,8 @@ impl<'a> RunPass<'a> {
             let xa = p[0] * par.e_x[0] + p[1] * par.e_x[1];
             let za = p[0] * par.e_z[0] + p[1] * par.e_z[1];
             let (ix, iz) = (floor(xa / par.cell + 0.5), floor(za / par.cell + 0.5));
-            if ix.abs() > i64::from(h) || iz.abs() > i64::from(h) {
+            let h64 = u64::from(h.unsigned_abs());
+            if ix.unsigned_abs() > h64 || iz.unsigned_abs() > h64 {
                 return Err(KernelError(format!(
                     "{}: grain centres beyond {} d of the drum centre (positions must be \
                      centred on the drum)",
@@ -320,7 +321,7 @@ impl<'a> RunPass<'a> {
 fn floor(v: f64) -> i64 {
     let t = v as i64;
     if (t as f64) > v {
-        t - 1
+        t.saturating_sub(1)
     } else {
         t
     }
@@ -494,5 +495,8 @@ mod tests {
         ] {
             assert_eq!(floor(v), v.floor() as i64, "{v}");
         }
+        // saturating far out, where the grid check refuses the grain
+        assert_eq!(floor(-1e300), i64::MIN);
+        assert_eq!(floor(1e300), i64::MAX);
     }
 }
