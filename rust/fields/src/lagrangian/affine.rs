@@ -100,7 +100,7 @@ pub fn affine_step(
 
 /// Neighbours gathered before their products are summed (a dense packing has ~6 within 1.5 d;
 /// more are summed in batches, in the same order).
-const BATCH: usize = 32;
+const BATCH: usize = 32; // a power of two
 
 /// The sums of the fit: Σ X Xᵀ (xx, xy, yy), Σ Y Xᵀ (xx, xy, yx, yy), Σ Y·Y.
 #[derive(Default)]
@@ -141,9 +141,11 @@ fn fit_one(cells: &CellList, s: &[[f64; 4]], k: usize, c2: f64, min_neighbours: 
     let mut sums = Sums::default();
     let mut n = 0u32;
     for range in cells.candidates(k) {
-        for j in range {
-            let q = &s[j];
-            nb[m] = j as u32;
+        let first = range.start;
+        for (j, q) in s[range].iter().enumerate() {
+            let j = first + j;
+            // m < BATCH here; the mask tells the compiler so
+            nb[m & (BATCH - 1)] = j as u32;
             m += usize::from(within(&[q[0], q[1]], &at0, c2) & (j != k));
             if m == BATCH {
                 sums.add(s, &me, &nb);

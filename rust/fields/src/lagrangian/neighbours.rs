@@ -18,6 +18,9 @@ pub struct CellList {
     cell: Vec<u32>,
     /// sorted points of cell `c`: `start[c] .. start[c + 1]`
     start: Vec<u32>,
+    /// scratch of the sort: the cell of each input point, the next free slot of each cell
+    cell_in: Vec<u32>,
+    next: Vec<u32>,
     nx: usize,
     ny: usize,
 }
@@ -63,17 +66,19 @@ impl CellList {
             let cy = (((q[1] - lo[1]) * inv) as usize).min(ny - 1);
             (cy * nx + cx) as u32
         };
-        for q in p {
-            self.start[cell_of(q) as usize + 1] += 1;
+        self.cell_in.clear();
+        self.cell_in.extend(p.iter().map(cell_of));
+        for &c in &self.cell_in {
+            self.start[c as usize + 1] += 1;
         }
         for c in 0..cells {
             self.start[c + 1] += self.start[c];
         }
-        let mut next = self.start[..cells].to_vec();
-        for (i, q) in p.iter().enumerate() {
-            let c = cell_of(q);
-            let k = next[c as usize] as usize;
-            next[c as usize] += 1;
+        self.next.clear();
+        self.next.extend_from_slice(&self.start[..cells]);
+        for (i, &c) in self.cell_in.iter().enumerate() {
+            let k = self.next[c as usize] as usize;
+            self.next[c as usize] += 1;
             self.order[k] = i as u32;
             self.cell[k] = c;
         }
