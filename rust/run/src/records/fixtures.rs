@@ -4,7 +4,7 @@
 use std::fs::{self, File};
 use std::path::{Path, PathBuf};
 
-use parquet::basic::Repetition;
+use parquet::basic::{Compression, Encoding, Repetition};
 use parquet::column::reader::get_typed_column_reader;
 use parquet::data_type::{DataType as ParquetType, DoubleType, Int32Type};
 use parquet::file::reader::{FileReader, SerializedFileReader};
@@ -37,11 +37,11 @@ pub(super) fn entries(dir: &Path) -> Vec<String> {
     v
 }
 
-/// Deterministic test data from the run crate's own generator (`config::rng_from_seed`).
+/// Deterministic test data from the run crate's own generator (`seeds::rng_from_seed`).
 pub(super) struct Rng(Pcg64Mcg);
 impl Rng {
     pub(super) fn new(seed: u64) -> Self {
-        Rng(crate::config::rng_from_seed(seed))
+        Rng(crate::seeds::rng_from_seed(seed))
     }
     pub(super) fn next_u64(&mut self) -> u64 {
         self.0.next_u64()
@@ -254,6 +254,23 @@ impl ReadBack {
             assert_eq!(records, rows, "column {name}, row group {g}");
         }
         out
+    }
+
+    /// Compression and encodings of column `name` in every row group (all alike).
+    pub(super) fn layout(&self, name: &str) -> (Compression, Vec<Encoding>) {
+        let layouts: Vec<_> = (0..self.row_groups)
+            .map(|g| {
+                let row_group = self.reader.metadata().row_group(g);
+                let chunk = row_group
+                    .columns()
+                    .iter()
+                    .find(|c| c.column_descr().name() == name)
+                    .unwrap_or_else(|| panic!("no column {name}"));
+                (chunk.compression(), chunk.encodings().collect::<Vec<_>>())
+            })
+            .collect();
+        assert!(layouts.windows(2).all(|w| w[0] == w[1]), "column {name}");
+        layouts.into_iter().next().unwrap()
     }
 
     pub(super) fn f64s(&self, name: &str) -> Vec<f64> {
