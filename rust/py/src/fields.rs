@@ -119,18 +119,34 @@ fn field_sums<'py>(
         .iter()
         .flat_map(|(&run, grid)| grid.touched().map(move |(i, j, s)| (run, i, j, s)))
         .collect();
+    // slot 0 counts rows: an integer column
+    let d = cell_columns(py, &cells, &FIELD_SLOTS, 1)?;
+    d.set_item("timing", timing_dict(py, &sums.timing)?)?;
+    Ok(d)
+}
+
+/// Per-cell sums as columns: run, ix, iz, then one per slot, in `slots` order; the first
+/// `counts` slots hold row counts and become integer columns.
+pub(crate) fn cell_columns<'py, const N: usize>(
+    py: Python<'py>,
+    cells: &[(i64, i32, i32, &[f64; N])],
+    slots: &[&str; N],
+    counts: usize,
+) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("run", array(py, cells.iter().map(|c| c.0).collect()))?;
     d.set_item("ix", array(py, cells.iter().map(|c| c.1).collect()))?;
     d.set_item("iz", array(py, cells.iter().map(|c| c.2).collect()))?;
-    d.set_item(
-        "n",
-        array(py, cells.iter().map(|c| c.3[0] as u64).collect()),
-    )?;
-    for (k, name) in FIELD_SLOTS.iter().enumerate().skip(1) {
-        d.set_item(*name, array(py, cells.iter().map(|c| c.3[k]).collect()))?;
+    for (k, name) in slots.iter().enumerate() {
+        if k < counts {
+            d.set_item(
+                *name,
+                array(py, cells.iter().map(|c| c.3[k] as u64).collect()),
+            )?;
+        } else {
+            d.set_item(*name, array(py, cells.iter().map(|c| c.3[k]).collect()))?;
+        }
     }
-    d.set_item("timing", timing_dict(py, &sums.timing)?)?;
     Ok(d)
 }
 

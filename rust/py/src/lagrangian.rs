@@ -7,7 +7,7 @@ use pyo3::types::PyDict;
 
 use drumrheo_fields::lagrangian::{self as kernel, LagrangianParams, RunJob, LAGRANGIAN_SLOTS};
 
-use crate::fields::detached;
+use crate::fields::{cell_columns, detached};
 use crate::{array, Error, Result};
 
 fn points(name: &str, a: &PyReadonlyArray2<'_, f64>) -> Result<Vec<[f64; 2]>> {
@@ -107,13 +107,7 @@ fn lagrangian_sums<'py>(
         .iter()
         .flat_map(|s| s.cells.iter().map(move |(i, j, c)| (s.run, *i, *j, c)))
         .collect();
-    let d = PyDict::new(py);
-    d.set_item("run", array(py, cells.iter().map(|c| c.0).collect()))?;
-    d.set_item("ix", array(py, cells.iter().map(|c| c.1).collect()))?;
-    d.set_item("iz", array(py, cells.iter().map(|c| c.2).collect()))?;
-    for (k, name) in LAGRANGIAN_SLOTS.iter().enumerate() {
-        d.set_item(*name, array(py, cells.iter().map(|c| c.3[k]).collect()))?;
-    }
+    let d = cell_columns(py, &cells, &LAGRANGIAN_SLOTS, 0)?;
     d.set_item("rows_run", array(py, sums.iter().map(|s| s.run).collect()))?;
     d.set_item("rows", array(py, sums.iter().map(|s| s.rows).collect()))?;
     Ok(d)

@@ -163,7 +163,7 @@ struct Sums<'a> {
 
 /// Rows ahead whose cell the scatter asks the cache for: about as many as the cache misses a
 /// row's arithmetic can overlap.
-pub(crate) const PREFETCH_AHEAD: usize = 8;
+const PREFETCH_AHEAD: usize = 8;
 
 /// Adds every row's sums (and, if EXACT, its overlap primitives) into its cell, in one visit
 /// of the cell: the additions scatter at random into a grid of ~1.6 MB, which costs more than
