@@ -26,6 +26,7 @@ import pytest
 from drumrheo import _core
 from drumrheo.data import synthetic as sy
 from drumrheo.data.dataset import open_dataset
+from drumrheo.data.recode import foreign_codecs, kernel_readable
 from drumrheo.errors import ConfigError, DatasetError
 from drumrheo.fields import grain_scale_fields, native, reference
 from drumrheo.fields.accumulate import accumulate
@@ -279,6 +280,11 @@ LAYOUTS = {
 }
 
 
+#: the layouts whose codecs the kernel decodes itself; the others (lz4, gzip, brotli) are read
+#: through a copy (drumrheo.data.recode)
+KERNEL_DECODES = {"recorder", "pyarrow-default", "plain-v2-pages", "delta-frames"}
+
+
 @pytest.mark.parametrize("layout", list(LAYOUTS))
 def test_every_layout_reads_the_same_values(tmp_path: Path, layout: str) -> None:
     """Bit-identical sums from each layout and from the same rows in the simplest one (PLAIN,
@@ -294,17 +300,48 @@ def test_every_layout_reads_the_same_values(tmp_path: Path, layout: str) -> None
                    row_group_size=opts.get("row_group_size", 1024 * 1024))
     assert pq.ParquetFile(path).num_row_groups == pq.ParquetFile(plain).num_row_groups
     args = (3.3e-3, 0.6, (0.8, -0.6), (0.6, 0.8), 1.0)
-    got = _core.field_sums([str(path)], [3], *args, threads=2)
+    with kernel_readable([path]) as [readable]:
+        assert (readable == path) == (layout in KERNEL_DECODES)
+        got = _core.field_sums([str(readable)], [3], *args, threads=2)
+        s_got = _core.surface_sums([str(readable)], [3], 3.3e-3)
+    assert not readable.exists() or readable == path
     ref = _core.field_sums([str(plain)], [3], *args, threads=2)
     assert got["timing"]["items"] == pq.ParquetFile(path).num_row_groups
     assert got["n"].sum() == 20_000
     for k in ("run", "ix", "iz", "n", *RAW_COLUMNS[1:], *OVERLAP_COLUMNS):
         assert np.array_equal(got[k], ref[k]), k
-    s_got = _core.surface_sums([str(path)], [3], 3.3e-3)
     s_ref = _core.surface_sums([str(plain)], [3], 3.3e-3)
     for k in ("frames_run", "frames", "jx", "jy", "rows", "r2", "ax", "ay", "r_max"):
         assert np.array_equal(s_got[k], s_ref[k]), k
     assert s_got["frames"].tolist() == [40]
+
+
+@pytest.mark.parametrize("codec", ["lz4", "gzip", "brotli"])
+def test_a_codec_the_kernel_lacks_is_one_line_naming_it(tmp_path: Path, codec: str) -> None:
+    """Called directly (not through `kernel_readable`), the kernel names the file, the column and
+    the codec it was built without."""
+    path = tmp_path / f"{codec}.parquet"
+    pq.write_table(_grains_table(3000), path, compression=codec)
+    with pytest.raises(DatasetError, match=rf"{codec}\.parquet: column '\w+'.*{codec}") as err:
+        _core.field_sums([str(path)], [0], 3.3e-3, 0.6, (1.0, 0.0), (0.0, 1.0), 1.0)
+    assert "\n" not in str(err.value)
+
+
+def test_the_copy_keeps_row_groups_and_metadata(tmp_path: Path) -> None:
+    table = _grains_table(20_000).replace_schema_metadata({"drumrheo": '{"run": 4}'})
+    path = tmp_path / "brotli.parquet"
+    pq.write_table(table, path, compression="brotli", row_group_size=7000)
+    before = path.read_bytes()
+    with kernel_readable([path]) as [copy]:
+        assert foreign_codecs(pq.read_metadata(path)) == {"BROTLI"}
+        assert not foreign_codecs(pq.read_metadata(copy))
+        src, dst = pq.ParquetFile(path), pq.ParquetFile(copy)
+        assert [dst.metadata.row_group(g).num_rows for g in range(dst.num_row_groups)] == [
+            7000, 7000, 6000]
+        assert dst.schema_arrow.metadata == src.schema_arrow.metadata
+        assert dst.read().equals(src.read())
+    assert not copy.exists()
+    assert path.read_bytes() == before
 
 
 def test_nulls_are_refused(tmp_path: Path) -> None:

@@ -155,7 +155,7 @@ def accumulate(
             progress(f"rpm={rpm_label(rpm)}: fields")
         files = ds.files("grains", rpm)
         if kernel == "native":
-            raw = native.field_sums(files, info, cell, exact, threads)
+            raw = native.field_sums(files, info, cell, exact, threads, ds.footers)
         else:
             raw = reference.field_sums(files, info, cell, exact)
         part = sums_from_raw(raw, info, exact)

@@ -19,7 +19,9 @@ import numpy as np
 import polars as pl
 
 from drumrheo.data.dataset import Dataset
+from drumrheo.data.footers import Footers
 from drumrheo.data.paths import run_of_part
+from drumrheo.data.recode import kernel_readable
 from drumrheo.fields.sums import OVERLAP_COLUMNS, RAW_COLUMNS, SpeedInfo
 
 
@@ -30,8 +32,9 @@ def surface_pass(ds: Dataset, info: SpeedInfo, threads: int
 
     files = ds.files("grains", info.rpm)
     d = info.mean_diameter
-    out = _core.surface_sums([str(f) for f in files], [run_of_part(f) for f in files], d,
-                             threads=threads)
+    with kernel_readable(files, ds.footers) as readable:
+        out = _core.surface_sums([str(f) for f in readable], [run_of_part(f) for f in files],
+                                 d, threads=threads)
     info.timing["surface"] = out["timing"]
     frames = pl.DataFrame({"run": out["frames_run"], "frames": out["frames"]},
                           schema={"run": pl.Int64, "frames": pl.UInt32})
@@ -48,17 +51,18 @@ def surface_pass(ds: Dataset, info: SpeedInfo, threads: int
 
 
 def field_sums(files: Sequence[Path], info: SpeedInfo, cell: float, exact: bool,
-               threads: int) -> pl.DataFrame:
+               threads: int, footers: Footers | None = None) -> pl.DataFrame:
     """`drumrheo.fields.reference.field_sums` by the compiled kernel: columns run, ix, iz, then
     the raw sums, sorted by run, ix, iz."""
     from drumrheo import _core
 
     e_x, e_z = info.basis()
-    out = _core.field_sums(
-        [str(f) for f in files], [run_of_part(f) for f in files], info.mean_diameter, info.omega,
-        (float(e_x[0]), float(e_x[1])), (float(e_z[0]), float(e_z[1])), cell, exact=exact,
-        threads=threads,
-    )
+    with kernel_readable(files, footers) as readable:
+        out = _core.field_sums(
+            [str(f) for f in readable], [run_of_part(f) for f in files], info.mean_diameter,
+            info.omega, (float(e_x[0]), float(e_x[1])), (float(e_z[0]), float(e_z[1])), cell,
+            exact=exact, threads=threads,
+        )
     info.timing["fields"] = out["timing"]
     raw = pl.DataFrame({k: out[k] for k in ("run", "ix", "iz", *RAW_COLUMNS, *OVERLAP_COLUMNS)})
     return raw.with_columns(pl.col("n").cast(pl.UInt32))
@@ -82,7 +86,10 @@ def lagrangian_sums(runs: Sequence[int], files: Sequence[Sequence[Path]], window
     from drumrheo import _core
 
     e_x, e_z = info.basis()
-    return _core.lagrangian_sums(
-        list(runs), [[str(f) for f in fs] for fs in files], list(windows), info.mean_diameter,
-        (float(e_x[0]), float(e_x[1])), (float(e_z[0]), float(e_z[1])), cell, half, factor,
-        cutoff, min_neighbours, threads)
+    flat = [f for fs in files for f in fs]
+    with kernel_readable(flat) as readable:
+        copies = dict(zip(flat, readable, strict=True))
+        return _core.lagrangian_sums(
+            list(runs), [[str(copies[f]) for f in fs] for fs in files], list(windows),
+            info.mean_diameter, (float(e_x[0]), float(e_x[1])), (float(e_z[0]), float(e_z[1])),
+            cell, half, factor, cutoff, min_neighbours, threads)

@@ -30,7 +30,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use bytes::{Buf, Bytes};
-use parquet::basic::{ConvertedType, LogicalType, Type as PhysicalType};
+use parquet::basic::{Compression, ConvertedType, LogicalType, Type as PhysicalType};
 use parquet::column::reader::{get_column_reader, get_typed_column_reader, ColumnReaderImpl};
 use parquet::data_type::{DataType as ParquetType, DoubleType, FloatType, Int32Type};
 use parquet::errors::ParquetError;
@@ -252,6 +252,7 @@ impl ProjectedFile {
                 format!("column '{}', row group {row_group}: {e}", spec.name)
             };
             let chunk_meta = rg.column(leaf);
+            check_codec(chunk_meta.compression()).map_err(|e| at(&e))?;
             let bytes =
                 Arc::new(ChunkBytes::read(&mut file, file_len, chunk_meta).map_err(|e| at(&e))?);
             let pages = SerializedPageReader::new(Arc::clone(&bytes), chunk_meta, rows, None)
@@ -296,6 +297,24 @@ impl ProjectedFile {
         }
         Ok(())
     }
+}
+
+/// The parquet crate is built with the zstd and snappy codecs only (each other codec adds its
+/// compile time to every install; benchmarks/README.md, "Build time"): say so by name instead
+/// of the crate's "disabled feature" message. The analysis reads files in other codecs
+/// through a zstd copy (python/drumrheo/data/recode.py).
+fn check_codec(codec: Compression) -> Result<(), String> {
+    let name = match codec {
+        Compression::UNCOMPRESSED | Compression::SNAPPY | Compression::ZSTD(_) => return Ok(()),
+        Compression::GZIP(_) => "gzip",
+        Compression::BROTLI(_) => "brotli",
+        Compression::LZ4 => "lz4",
+        Compression::LZ4_RAW => "lz4_raw",
+        Compression::LZO => "lzo",
+    };
+    Err(format!(
+        "{name} pages, which the kernel does not decode (it reads uncompressed, snappy and zstd)"
+    ))
 }
 
 thread_local! {

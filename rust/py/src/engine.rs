@@ -8,7 +8,8 @@ use drumrheo_engine::{ContactRecords, GrainRecords, World};
 use drumrheo_run::packing::{build_world, settle};
 use drumrheo_run::{state_file, DrumConfig};
 
-use crate::{array, Result};
+use crate::columns::array;
+use crate::Result;
 
 /// One simulated drum.
 #[pyclass(module = "drumrheo._core", name = "World")]
@@ -151,17 +152,17 @@ impl PyWorld {
         self.world.grain_records(&mut self.grains);
         let g = self.grains.clone();
         let d = PyDict::new(py);
-        d.set_item("radius", array(py, g.radius))?;
-        d.set_item("x", array(py, g.x))?;
-        d.set_item("y", array(py, g.y))?;
-        d.set_item("vx", array(py, g.vx))?;
-        d.set_item("vy", array(py, g.vy))?;
-        d.set_item("omega", array(py, g.omega))?;
-        d.set_item("sxx", array(py, g.sxx))?;
-        d.set_item("sxy", array(py, g.sxy))?;
-        d.set_item("syx", array(py, g.syx))?;
-        d.set_item("syy", array(py, g.syy))?;
-        d.set_item("n_contacts", array(py, g.n_contacts))?;
+        d.set_item("radius", array(g.radius))?;
+        d.set_item("x", array(g.x))?;
+        d.set_item("y", array(g.y))?;
+        d.set_item("vx", array(g.vx))?;
+        d.set_item("vy", array(g.vy))?;
+        d.set_item("omega", array(g.omega))?;
+        d.set_item("sxx", array(g.sxx))?;
+        d.set_item("sxy", array(g.sxy))?;
+        d.set_item("syx", array(g.syx))?;
+        d.set_item("syy", array(g.syy))?;
+        d.set_item("n_contacts", array(g.n_contacts))?;
         Ok(d)
     }
 
@@ -170,16 +171,16 @@ impl PyWorld {
         let mut c = ContactRecords::default();
         self.world.contact_records(&mut c);
         let d = PyDict::new(py);
-        d.set_item("i", array(py, c.i))?;
-        d.set_item("j", array(py, c.j))?;
-        d.set_item("cx", array(py, c.cx))?;
-        d.set_item("cy", array(py, c.cy))?;
-        d.set_item("nx", array(py, c.nx))?;
-        d.set_item("ny", array(py, c.ny))?;
-        d.set_item("gap", array(py, c.gap))?;
-        d.set_item("rn", array(py, c.f_n))?;
-        d.set_item("rt", array(py, c.f_t))?;
-        d.set_item("status", array(py, c.status))?;
+        d.set_item("i", array(c.i))?;
+        d.set_item("j", array(c.j))?;
+        d.set_item("cx", array(c.cx))?;
+        d.set_item("cy", array(c.cy))?;
+        d.set_item("nx", array(c.nx))?;
+        d.set_item("ny", array(c.ny))?;
+        d.set_item("gap", array(c.gap))?;
+        d.set_item("rn", array(c.f_n))?;
+        d.set_item("rt", array(c.f_t))?;
+        d.set_item("status", array(c.status))?;
         Ok(d)
     }
 }

@@ -8,7 +8,8 @@ use drumrheo_fields::field_sums::{
     self as kernel, FieldParams, GrainsFile, KernelError, PassTiming, FIELD_SLOTS, N_FIELD,
 };
 
-use crate::{array, Error, Result};
+use crate::columns::array;
+use crate::{Error, Result};
 
 fn grains_files(paths: Vec<std::path::PathBuf>, runs: Vec<i64>) -> Result<Vec<GrainsFile>> {
     if paths.len() != runs.len() {
@@ -66,17 +67,17 @@ fn surface_sums<'py>(
         kernel::surface_sums(&files, mean_diameter, threads, keep_going)
     })?;
     let d = PyDict::new(py);
-    d.set_item("frames_run", array(py, s.frames.keys().copied().collect()))?;
+    d.set_item("frames_run", array(s.frames.keys().copied().collect()))?;
     d.set_item(
         "frames",
-        array(py, s.frames.values().map(|&n| n as u64).collect()),
+        array(s.frames.values().map(|&n| n as u64).collect()),
     )?;
     let cells: Vec<_> = s.grid.touched().collect();
-    d.set_item("jx", array(py, cells.iter().map(|c| c.0).collect()))?;
-    d.set_item("jy", array(py, cells.iter().map(|c| c.1).collect()))?;
+    d.set_item("jx", array(cells.iter().map(|c| c.0).collect()))?;
+    d.set_item("jy", array(cells.iter().map(|c| c.1).collect()))?;
     let names = ["rows", "r2", "ax", "ay", "r_max"];
     for (k, name) in names.iter().enumerate() {
-        d.set_item(*name, array(py, cells.iter().map(|c| c.2[k]).collect()))?;
+        d.set_item(*name, array(cells.iter().map(|c| c.2[k]).collect()))?;
     }
     d.set_item("timing", timing_dict(py, &s.timing)?)?;
     Ok(d)
@@ -134,17 +135,14 @@ pub(crate) fn cell_columns<'py, const N: usize>(
     counts: usize,
 ) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
-    d.set_item("run", array(py, cells.iter().map(|c| c.0).collect()))?;
-    d.set_item("ix", array(py, cells.iter().map(|c| c.1).collect()))?;
-    d.set_item("iz", array(py, cells.iter().map(|c| c.2).collect()))?;
+    d.set_item("run", array(cells.iter().map(|c| c.0).collect()))?;
+    d.set_item("ix", array(cells.iter().map(|c| c.1).collect()))?;
+    d.set_item("iz", array(cells.iter().map(|c| c.2).collect()))?;
     for (k, name) in slots.iter().enumerate() {
         if k < counts {
-            d.set_item(
-                *name,
-                array(py, cells.iter().map(|c| c.3[k] as u64).collect()),
-            )?;
+            d.set_item(*name, array(cells.iter().map(|c| c.3[k] as u64).collect()))?;
         } else {
-            d.set_item(*name, array(py, cells.iter().map(|c| c.3[k]).collect()))?;
+            d.set_item(*name, array(cells.iter().map(|c| c.3[k]).collect()))?;
         }
     }
     Ok(d)

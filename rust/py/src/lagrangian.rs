@@ -1,24 +1,25 @@
 //! The Lagrangian pass (`drumrheo-fields` `lagrangian`): the affine fits of one frame pair from
 //! numpy arrays, and the whole pass over the runs of a speed, returned as dicts of numpy arrays.
 
-use numpy::PyReadonlyArray2;
+use pyo3::buffer::PyBuffer;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use drumrheo_fields::lagrangian::{self as kernel, LagrangianParams, RunJob, LAGRANGIAN_SLOTS};
 
+use crate::columns::array;
 use crate::fields::{cell_columns, detached};
-use crate::{array, Error, Result};
+use crate::{Error, Result};
 
-fn points(name: &str, a: &PyReadonlyArray2<'_, f64>) -> Result<Vec<[f64; 2]>> {
-    let v = a.as_array();
-    if v.ncols() != 2 {
+fn points(py: Python<'_>, name: &str, a: &PyBuffer<f64>) -> Result<Vec<[f64; 2]>> {
+    if a.dimensions() != 2 || a.shape()[1] != 2 {
         return Err(Error::Dataset(format!(
             "{name} has shape {:?}: expected (N, 2) positions",
-            v.shape()
+            a.shape()
         )));
     }
-    Ok(v.rows().into_iter().map(|r| [r[0], r[1]]).collect())
+    let flat = a.to_vec(py)?;
+    Ok(flat.chunks_exact(2).map(|r| [r[0], r[1]]).collect())
 }
 
 /// The fits of every grain from positions `p0` to `p1` ((N, 2) float64, in mean diameters):
@@ -28,26 +29,26 @@ fn points(name: &str, a: &PyReadonlyArray2<'_, f64>) -> Result<Vec<[f64; 2]>> {
 #[pyo3(signature = (p0, p1, cutoff, min_neighbours=3, threads=0))]
 fn affine_fits<'py>(
     py: Python<'py>,
-    p0: PyReadonlyArray2<'py, f64>,
-    p1: PyReadonlyArray2<'py, f64>,
+    p0: PyBuffer<f64>,
+    p1: PyBuffer<f64>,
     cutoff: f64,
     min_neighbours: u32,
     threads: usize,
 ) -> Result<Bound<'py, PyDict>> {
-    let (p0, p1) = (points("p0", &p0)?, points("p1", &p1)?);
+    let (p0, p1) = (points(py, "p0", &p0)?, points(py, "p1", &p1)?);
     let fits = py.detach(|| kernel::affine_fits(&p0, &p1, cutoff, min_neighbours, threads))?;
     let d = PyDict::new(py);
     for (k, name) in ["f_xx", "f_xy", "f_yx", "f_yy"].iter().enumerate() {
-        d.set_item(*name, array(py, fits.iter().map(|f| f.f[k]).collect()))?;
+        d.set_item(*name, array(fits.iter().map(|f| f.f[k]).collect()))?;
     }
     let d2 = fits
         .iter()
         .map(|f| if f.ok { f.d2min } else { f64::NAN })
         .collect();
-    d.set_item("d2min", array(py, d2))?;
+    d.set_item("d2min", array(d2))?;
     let n = fits.iter().map(|f| i64::from(f.neighbours)).collect();
-    d.set_item("neighbours", array(py, n))?;
-    d.set_item("ok", array(py, fits.iter().map(|f| f.ok).collect()))?;
+    d.set_item("neighbours", array(n))?;
+    d.set_item("ok", array(fits.iter().map(|f| f.ok).collect()))?;
     Ok(d)
 }
 
@@ -108,8 +109,8 @@ fn lagrangian_sums<'py>(
         .flat_map(|s| s.cells.iter().map(move |(i, j, c)| (s.run, *i, *j, c)))
         .collect();
     let d = cell_columns(py, &cells, &LAGRANGIAN_SLOTS, 0)?;
-    d.set_item("rows_run", array(py, sums.iter().map(|s| s.run).collect()))?;
-    d.set_item("rows", array(py, sums.iter().map(|s| s.rows).collect()))?;
+    d.set_item("rows_run", array(sums.iter().map(|s| s.run).collect()))?;
+    d.set_item("rows", array(sums.iter().map(|s| s.rows).collect()))?;
     Ok(d)
 }
 

@@ -9,13 +9,13 @@
 //! The only crate that knows Python: nothing depends on it, and it holds no logic the Rust
 //! tests would miss (it is not a default member, since its test binaries need libpython).
 
+mod columns;
 mod config;
 mod engine;
 mod fields;
 mod lagrangian;
 mod run;
 
-use numpy::{IntoPyArray, PyArray1};
 use pyo3::prelude::*;
 
 use drumrheo_engine::EngineError;
@@ -87,10 +87,6 @@ impl From<Error> for PyErr {
             Error::Python(e) => e,
         }
     }
-}
-
-pub(crate) fn array<'py, T: numpy::Element>(py: Python<'py>, v: Vec<T>) -> Bound<'py, PyArray1<T>> {
-    v.into_pyarray(py)
 }
 
 #[pymodule]
