@@ -120,7 +120,7 @@ def reference_config(ds: Dataset) -> tuple[dict[str, Any], list[str]]:
     return load_config(partial), notes
 
 
-def _analyse_each_run(ds: Dataset, rpm: float, where: Path, label: str,
+def analyse_each_run(ds: Dataset, rpm: float, where: Path, label: str,
                       say: Callable[[str], None]) -> list[Any]:
     from drumrheo.analysis import analyze
     from drumrheo.report.comparison import measure_run
@@ -185,8 +185,8 @@ def validate(
                                              if r.status == "done"}}
     sections = []
     for rpm in ref.speeds:
-        mine = _analyse_each_run(sim, rpm, root / "analysis" / "drumrheo", "drumrheo", say)
-        theirs = _analyse_each_run(ref, rpm, root / "analysis" / "reference", "reference", say)
+        mine = analyse_each_run(sim, rpm, root / "analysis" / "drumrheo", "drumrheo", say)
+        theirs = analyse_each_run(ref, rpm, root / "analysis" / "reference", "reference", say)
         cmp = compare(theirs, mine)
         result["speeds"][rpm_label(rpm)] = cmp
         png = f"validation-rpm={rpm_label(rpm)}.png"

@@ -1,0 +1,113 @@
+"""Numerics independence (issue 10, item 2): do the study's outputs move when the solver
+tolerance is tightened or the time step halved?
+
+    python benchmarks/numerics.py --preset quick --rpm 12 --runs 2 \
+        --variant solver.tol=1.666e-4 --variant solver.dt=1.25e-4 [--out DIR] [--workers 2]
+
+The base campaign (the preset at one speed, ``--runs`` runs) and one campaign per variant (the
+same config and seeds with one or more settings changed, ``section.key=value[,section.key=
+value]``) are simulated into ``OUT/<name>`` (complete runs are reused on a rerun). Each run is
+analysed alone, exactly as `drumrheo validate` analyses each side, and every variant is set
+against the base with the same comparison: the scalars (surface angle, flowing layer, creep
+length, overlaps, sweeps, fits), u_x(z) and ν(z) at x = 0 and the curves binned in I, each
+difference in units of the variant's run-to-run standard deviation. ``OUT/numerics.md`` holds
+the tables, ``OUT/numerics.json`` every number, ``OUT/numerics-<name>.png`` the overlays.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from drumrheo.config import load_config
+from drumrheo.data.dataset import open_dataset
+from drumrheo.errors import ConfigError
+from drumrheo.report.comparison import compare
+from drumrheo.report.comparison_view import comparison_figure, markdown
+from drumrheo.sim.ensemble import simulate
+from drumrheo.validation import analyse_each_run
+
+
+def parse_variant(spec: str) -> dict[str, dict[str, Any]]:
+    """``solver.tol=1e-5,solver.dt=1.25e-4`` as nested overrides (values parsed as JSON, so
+    numbers are numbers)."""
+    out: dict[str, dict[str, Any]] = {}
+    for item in spec.split(","):
+        key, sep, value = item.partition("=")
+        section, dot, name = key.strip().partition(".")
+        if not sep or not dot or not section or not name:
+            raise ConfigError(f"--variant {spec!r}: expected section.key=value[,...]")
+        try:
+            parsed = json.loads(value)
+        except json.JSONDecodeError:
+            parsed = value
+        out.setdefault(section, {})[name] = parsed
+    return out
+
+
+def variant_name(overrides: dict[str, dict[str, Any]]) -> str:
+    return "_".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
+                    for section in overrides.values() for k, v in section.items())
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--preset", default="quick")
+    p.add_argument("--rpm", type=float, required=True)
+    p.add_argument("--runs", type=int, default=2)
+    p.add_argument("--variant", action="append", required=True,
+                   help="section.key=value[,section.key=value] (repeatable)")
+    p.add_argument("--out", type=Path, default=Path("drumrheo-numerics"))
+    p.add_argument("--workers", type=int, default=None)
+    args = p.parse_args(argv)
+    try:
+        variants = [parse_variant(v) for v in args.variant]
+        base = load_config(args.preset, drum={"rpm": [args.rpm]},
+                           protocol={"runs": args.runs})
+        configs = {"base": base}
+        for v in variants:
+            configs[variant_name(v)] = load_config(copy.deepcopy(base), **v)
+    except ConfigError as err:
+        print(f"numerics: {err}", file=sys.stderr)
+        return 2
+
+    def say(msg: str) -> None:
+        print(f"numerics: {msg}", file=sys.stderr, flush=True)
+
+    measured: dict[str, Any] = {}
+    cost: dict[str, float] = {}
+    for name, config in configs.items():
+        t0 = time.perf_counter()
+        summary = simulate(config, args.out / name, workers=args.workers)
+        cost[name] = time.perf_counter() - t0
+        if not summary.ok:
+            say(f"{name}: {len(summary.failed)} run(s) failed: {summary.failed[0].error}")
+            return 1
+        ds = open_dataset(args.out / name)
+        measured[name] = analyse_each_run(ds, args.rpm, args.out / "analysis" / name, name, say)
+    result: dict[str, Any] = {"preset": args.preset, "rpm": args.rpm, "runs": args.runs,
+                              "configs": configs, "simulate_s": cost, "variants": {}}
+    sections = [f"# Numerics independence: {args.preset} preset, {args.rpm:g} rpm, "
+                f"{args.runs} run(s) each", ""]
+    for name in configs:
+        if name == "base":
+            continue
+        cmp = compare(measured["base"], measured[name])
+        result["variants"][name] = cmp
+        png = f"numerics-{name}.png"
+        comparison_figure(cmp, args.out / png, "base", name,
+                          f"{args.preset}, {args.rpm:g} rpm: base vs {name}")
+        sections.append(markdown(cmp, "base", name, f"{name} against the base", png))
+    (args.out / "numerics.json").write_text(json.dumps(result, indent=1, default=str))
+    (args.out / "numerics.md").write_text("\n".join(sections))
+    say(f"wrote {args.out / 'numerics.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
