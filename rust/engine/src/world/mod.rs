@@ -3,11 +3,15 @@
 //! `World::step` reads like the specification, one stage per call, in order:
 //! keep v_k → free velocities → predicted configuration q̃ → detection at q̃ → local frames,
 //! gaps and warm start → NLGS → v_{k+1} → q_{k+1} → store impulses → statistics and health.
-//! Stage timings are kept in [`StageTimes`] so benchmarks can tell where a step goes.
+//! Stage timings are kept in [`StageTimes`] so benchmarks can tell where a step goes. The
+//! contact stages (sweep order, local frames and warm start, storing the impulses) are in
+//! `contacts`.
 //!
 //! Slots vs ids: the arrays are indexed by slot, re-sorted spatially every `resort_every`
 //! steps; the impulse cache is keyed by slot pairs and remapped when slots move. Everything a
 //! caller reads (records, contacts) is given by stable grain id.
+
+mod contacts;
 
 use std::time::Instant;
 
@@ -236,228 +240,6 @@ impl World {
         self.interleave_pairs();
     }
 
-    fn order_pairs(&mut self) {
-        match self.sweep.order {
-            SweepOrder::BottomUp => {}
-            SweepOrder::TopDown => self.pairs.reverse(),
-            SweepOrder::Shuffled => {
-                let mut z = self.step.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0x5851_F42D_4C95_7F2D;
-                for k in (1..self.pairs.len()).rev() {
-                    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-                    let mut x = z;
-                    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-                    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-                    x ^= x >> 31;
-                    self.pairs.swap(k, (x % (k as u64 + 1)) as usize);
-                }
-            }
-        }
-    }
-
-    /// Deals the (i, j)-sorted pairs into `SWEEP_STREAMS` interleaved streams: pair k of the
-    /// sweep comes from a different part of the bed than pair k − 1, so consecutive contact
-    /// updates rarely share a body. The solver packs consecutive contacts into 4-lane blocks
-    /// that share no grain, so blocks fill up, and with 16 streams block b + 1 comes from other
-    /// streams than block b: the CPU overlaps them instead of waiting for the previous block's
-    /// velocity writes. Each stream keeps the bottom-up spatial order. The order depends on the
-    /// scene only (not on threads). 16 streams because fewer were measurably slower per
-    /// contact update and more were no faster, with the sweeps per step and the surface
-    /// statistics unchanged (measured: see benchmarks/README.md, "Sweep order").
-    fn interleave_pairs(&mut self) {
-        let streams = self.sweep.streams.max(1) as usize;
-        if streams == 1 {
-            return;
-        }
-        let n = self.pairs.len();
-        let len = n.div_ceil(streams);
-        self.pair_scratch.clear();
-        for k in 0..len {
-            for s in 0..streams {
-                if let Some(&p) = self.pairs.get(s * len + k) {
-                    self.pair_scratch.push(p);
-                }
-            }
-        }
-        std::mem::swap(&mut self.pairs, &mut self.pair_scratch);
-    }
-
-    fn warm_impulse(&self, k: u64) -> (f64, f64) {
-        if !self.sweep.warm_start {
-            return (0.0, 0.0);
-        }
-        match self.cache.binary_search_by_key(&k, |e| e.0) {
-            Ok(pos) => (self.cache[pos].1, self.cache[pos].2),
-            Err(_) => (0.0, 0.0),
-        }
-    }
-
-    /// Local frames, gaps, Delassus diagonals and constant velocity terms of the active
-    /// contacts; wall contacts first (docs/physics.md §2.5), then grain pairs in sweep order.
-    ///
-    /// A contact closed at q̃ (g̃ ≤ 0) gets Newton restitution, e U⁻ in its constant term. With
-    /// [`Activation::GapTerm`] an open candidate (0 < g̃ < alert) enters too, with g̃/(θh) in
-    /// place of the restitution term: x_{k+1} = q̃ + θh v_{k+1}, so Ũ_n = u_n + g̃/(θh) ≥ 0 is
-    /// g(q_{k+1}) ≥ 0 to first order, and the law needs no other change.
-    fn prepare_contacts(&mut self) {
-        let n = self.grains.len();
-        let wall_body = n as u32;
-        self.solver_contacts.clear();
-        self.contacts.clear();
-        let mut candidates = self.pairs.len() as u32;
-        // Wall candidates of one grain; a field so the step loop does not allocate.
-        let mut walls = std::mem::take(&mut self.wall_scratch);
-        let p = &self.params;
-        let g = &self.grains;
-        let gap_term = p.activation == Activation::GapTerm;
-        let theta_h = p.theta * p.dt;
-        for i in 0..n {
-            let (xi, yi, ri) = (self.x_pred[i], self.y_pred[i], g.radius[i]);
-            walls.clear();
-            if let Some(drum) = &self.drum {
-                let dist = (xi * xi + yi * yi).sqrt();
-                let gap = drum.radius - dist - ri;
-                if gap < p.alert && dist > 0.0 {
-                    // n points from the wall into the grain; the wall moves at Ω ẑ × c.
-                    let nrm = [-xi / dist, -yi / dist];
-                    let wall_ut = drum.omega * (dist + ri);
-                    walls.push((Partner::Drum, gap, nrm, wall_ut));
-                }
-            }
-            for (k, s) in self.segments.iter().enumerate() {
-                let c = s.closest_point([xi, yi]);
-                let (dx, dy) = (xi - c[0], yi - c[1]);
-                let dist = (dx * dx + dy * dy).sqrt();
-                let gap = dist - ri;
-                if gap < p.alert && dist > 0.0 {
-                    walls.push((Partner::Segment(k as u32), gap, [dx / dist, dy / dist], 0.0));
-                }
-            }
-            candidates += walls.len() as u32;
-            for &(partner, gap, nrm, wall_ut) in &walls {
-                let open = gap > 0.0;
-                if open && !gap_term {
-                    continue;
-                }
-                let v = self.v_begin[i];
-                let mi = g.inv_mass[i];
-                let u_minus_n = v[0] * nrm[0] + v[1] * nrm[1];
-                let u_minus_t = -v[0] * nrm[1] + v[1] * nrm[0] - ri * v[2] + wall_ut;
-                let (r_n, r_t) = self.warm_impulse(key(i as u32, partner));
-                let (u_const_n, u_const_t) = if open {
-                    (gap / theta_h, wall_ut)
-                } else {
-                    (p.e_n_wall * u_minus_n, wall_ut + p.e_t * u_minus_t)
-                };
-                self.solver_contacts.push(SolverContact {
-                    i: i as u32,
-                    j: wall_body,
-                    nx: nrm[0],
-                    ny: nrm[1],
-                    ri,
-                    rj: 0.0,
-                    mi,
-                    mj: 0.0,
-                    ai: ri * g.inv_inertia[i],
-                    aj: 0.0,
-                    w_nn: mi,
-                    inv_w_nn: 1.0 / mi,
-                    mu: p.mu_wall,
-                    u_const_n,
-                    u_const_t,
-                    r_n,
-                    r_t,
-                });
-                self.contacts.slot_i.push(i as u32);
-                self.contacts.partner.push(partner);
-                self.contacts.cx.push(xi - ri * nrm[0]);
-                self.contacts.cy.push(yi - ri * nrm[1]);
-                self.contacts.nx.push(nrm[0]);
-                self.contacts.ny.push(nrm[1]);
-                self.contacts.gap.push(gap);
-            }
-        }
-        let n_walls = self.solver_contacts.len();
-        for &(i, j) in &self.pairs {
-            let (iu, ju) = (i as usize, j as usize);
-            let (dx, dy) = (
-                self.x_pred[iu] - self.x_pred[ju],
-                self.y_pred[iu] - self.y_pred[ju],
-            );
-            let dist = (dx * dx + dy * dy).sqrt();
-            let (ri, rj) = (g.radius[iu], g.radius[ju]);
-            let gap = dist - ri - rj;
-            let open = gap > 0.0;
-            if (open && !gap_term) || dist == 0.0 {
-                continue;
-            }
-            let nrm = [dx / dist, dy / dist];
-            let (vi, vj) = (self.v_begin[iu], self.v_begin[ju]);
-            let (dvx, dvy) = (vi[0] - vj[0], vi[1] - vj[1]);
-            let u_minus_n = dvx * nrm[0] + dvy * nrm[1];
-            let u_minus_t = -dvx * nrm[1] + dvy * nrm[0] - ri * vi[2] - rj * vj[2];
-            let (mi, mj) = (g.inv_mass[iu], g.inv_mass[ju]);
-            let w_nn = mi + mj;
-            let (r_n, r_t) = self.warm_impulse(key(i, Partner::Grain(j)));
-            let (u_const_n, u_const_t) = if open {
-                (gap / theta_h, 0.0)
-            } else {
-                (p.e_n * u_minus_n, p.e_t * u_minus_t)
-            };
-            self.solver_contacts.push(SolverContact {
-                i,
-                j,
-                nx: nrm[0],
-                ny: nrm[1],
-                ri,
-                rj,
-                mi,
-                mj,
-                ai: ri * g.inv_inertia[iu],
-                aj: rj * g.inv_inertia[ju],
-                w_nn,
-                inv_w_nn: 1.0 / w_nn,
-                mu: p.mu,
-                u_const_n,
-                u_const_t,
-                r_n,
-                r_t,
-            });
-            self.contacts.slot_i.push(i);
-            self.contacts.partner.push(Partner::Grain(j));
-            self.contacts.cx.push(self.x_pred[iu] - ri * nrm[0]);
-            self.contacts.cy.push(self.y_pred[iu] - ri * nrm[1]);
-            self.contacts.nx.push(nrm[0]);
-            self.contacts.ny.push(nrm[1]);
-            self.contacts.gap.push(gap);
-        }
-        self.stats.candidate_contacts = candidates;
-        self.wall_scratch = walls;
-        // Wall contacts were made in ascending slot order, in front of the pairs.
-        if self.sweep.order == SweepOrder::TopDown {
-            self.solver_contacts[..n_walls].reverse();
-            self.contacts.each_column(|c| c.reverse_prefix(n_walls));
-        }
-        if self.sweep.walls_last {
-            self.solver_contacts.rotate_left(n_walls);
-            self.contacts.each_column(|c| c.rotate_left(n_walls));
-        }
-    }
-
-    fn warm_start(&mut self) {
-        for c in &self.solver_contacts {
-            let px = c.r_n * c.nx - c.r_t * c.ny;
-            let py = c.r_n * c.ny + c.r_t * c.nx;
-            let bi = &mut self.bodies[c.i as usize];
-            bi[0] += c.mi * px;
-            bi[1] += c.mi * py;
-            bi[2] -= c.ai * c.r_t;
-            let bj = &mut self.bodies[c.j as usize];
-            bj[0] -= c.mj * px;
-            bj[1] -= c.mj * py;
-            bj[2] -= c.aj * c.r_t;
-        }
-    }
-
     fn update_velocities(&mut self) {
         let g = &mut self.grains;
         for i in 0..g.len() {
@@ -478,28 +260,6 @@ impl World {
             g.y[i] += a * v0[1] + b * g.vy[i];
             g.angle[i] += a * v0[2] + b * g.omega[i];
         }
-    }
-
-    fn store_impulses(&mut self) {
-        self.new_cache.clear();
-        for (k, c) in self.solver_contacts.iter().enumerate() {
-            self.new_cache.push((
-                key(self.contacts.slot_i[k], self.contacts.partner[k]),
-                c.r_n,
-                c.r_t,
-            ));
-        }
-        // Walls come first in solver order, so the keys need one sort to be searchable.
-        self.new_cache.sort_unstable_by_key(|e| e.0);
-        std::mem::swap(&mut self.cache, &mut self.new_cache);
-        self.contacts.r_n.clear();
-        self.contacts.r_t.clear();
-        self.contacts
-            .r_n
-            .extend(self.solver_contacts.iter().map(|c| c.r_n));
-        self.contacts
-            .r_t
-            .extend(self.solver_contacts.iter().map(|c| c.r_t));
     }
 
     fn collect_stats(&mut self, sweeps: u32, converged: bool, criteria: Criteria) {
