@@ -3,30 +3,20 @@ adds the measured costs up as it says."""
 
 from __future__ import annotations
 
-import importlib.util
 import math
 from pathlib import Path
-from types import ModuleType
 
 import pytest
 
+from benchmark_script import benchmark_script
 from drumrheo.config import load_config, run_seed
 from drumrheo.sim.runner import run_one
 from tiny_drum import tiny_drum
 
 
-def _campaign_cost() -> ModuleType:
-    spec = importlib.util.spec_from_file_location(
-        "campaign_cost", Path(__file__).parents[1] / "benchmarks" / "campaign_cost.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_plan_counts_the_steps_a_run_takes(tmp_path: Path) -> None:
     """The steps the script projects for a run are the steps the engine's protocol takes."""
-    cc = _campaign_cost()
+    cc = benchmark_script("campaign_cost")
     # 40 disks at 60 rpm, dt 1 ms: 1000 steps per turn, 0.3 transient turn, 10 frames
     config = tiny_drum([60.0], runs=1, n_frames=10, transient_turns=0.3)
     manifest = run_one(config, tmp_path / "ds", 60.0, 0, seed=run_seed(7, 60.0, 0))
@@ -38,7 +28,7 @@ def test_plan_counts_the_steps_a_run_takes(tmp_path: Path) -> None:
 
 
 def test_quick_preset_projection_adds_up() -> None:
-    cc = _campaign_cost()
+    cc = benchmark_script("campaign_cost")
     lines: list[str] = []
     out = cc.campaign_cost("quick", steps=3, spinup_turns=0.005, workers=(2, 16, 60),
                            say=lines.append)

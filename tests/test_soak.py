@@ -4,10 +4,11 @@ undisturbed twin. The full soak (200 runs) is `python benchmarks/soak.py`."""
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import pytest
+
+from benchmark_script import benchmark_script
 
 # In the default run (issue 13: at most 2 minutes): 25-55 s on the shared 2-core machine at load 8,
 # but 440 s at load 20, where each worker restart costs seconds.
@@ -15,11 +16,7 @@ pytestmark = pytest.mark.timeout(900)
 
 
 def test_short_soak(tmp_path: Path) -> None:
-    spec = importlib.util.spec_from_file_location(
-        "soak", Path(__file__).parents[1] / "benchmarks" / "soak.py")
-    assert spec is not None and spec.loader is not None
-    soak = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(soak)
+    soak = benchmark_script("soak")
     report = soak.soak(runs=6, workers=2, kill_every=3.0, seed=3, out=tmp_path / "soak")
     assert report["faults_injected"] >= 1, report
     assert report["lost"] == 0, report
