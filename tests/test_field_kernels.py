@@ -70,6 +70,23 @@ def flowing(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return sy.write_flowing_drum(tmp_path_factory.mktemp("flow") / "ds", runs=3, n_frames=2)
 
 
+def test_a_parent_directory_named_like_a_partition_is_not_one(tmp_path: Path) -> None:
+    """A dataset under ``.../mu=0.4/tol=1e-05/`` (how a parameter study names its campaigns):
+    rpm and run come from each run's own key, not from every ``name=value`` in the path."""
+    ds = open_dataset(_jittered(tmp_path / "mu=0.4" / "tol=1e-05" / "ds", n_frames=2))
+    g = ds.grains.select("rpm", "run").unique().sort("rpm", "run").collect()
+    assert g.rows() == [(-2.5, 0), (-2.5, 1), (6.0, 0), (6.0, 1)]
+    assert g.schema == {"rpm": pl.Float64, "run": pl.Int64}
+    assert "mu" not in ds.grains.collect_schema().names()
+    for rpm in ds.speeds:
+        info = measure_surface(ds, speed_info(ds, rpm), kernel="native")
+        for exact in (True, False):
+            ref = reference.field_sums(ds.files("grains", rpm), info, 1.0, exact)
+            nat = native.field_sums(ds.files("grains", rpm), info, 1.0, exact, threads=2)
+            assert sorted(ref["n"].to_list()) == sorted(nat["n"].to_list())
+            assert ref["sxx"].sum() == pytest.approx(nat["sxx"].sum(), rel=1e-12)
+
+
 @pytest.mark.parametrize("cell", [1.0, 1.5])
 @pytest.mark.parametrize("exact", [True, False])
 def test_raw_sums_agree_with_polars(jittered: Path, cell: float, exact: bool) -> None:

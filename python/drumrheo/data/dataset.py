@@ -215,24 +215,18 @@ class Dataset:
         paths = self.files(table, rpm)
         if not paths:
             return None
+        keys = [k for k in sorted(self._meta) if rpm is None or k[0] == rpm]
         if table in EXACT_TYPES:
-            return pl.scan_parquet(
-                [str(p) for p in paths], hive_partitioning=True, hive_schema=HIVE_SCHEMA
-            )
+            return pl.concat([scan_run(self._runs[k].files.get(table, []), *k) for k in keys
+                              if self._runs[k].files.get(table)])
         types = dict(pl.DataFrame(pa.table({f.name: pa.array([], f.type)
                                             for f in SCHEMAS[table]})).schema)
         frames = []
-        for key in sorted(self._meta):
-            if rpm is not None and key[0] != rpm:
-                continue
+        for key in keys:
             for p in self._runs[key].files.get(table, []):
                 names = self._columns.get(p, [])
-                lf = pl.scan_parquet(str(p), hive_partitioning=False)
-                frames.append(lf.with_columns(
-                    *(pl.col(c).cast(types[c]) for c in names if c in types),
-                    pl.lit(key[0], pl.Float64).alias("rpm"),
-                    pl.lit(key[1], pl.Int64).alias("run"),
-                ))
+                frames.append(scan_run([p], *key).with_columns(
+                    *(pl.col(c).cast(types[c]) for c in names if c in types)))
         return pl.concat(frames, how="diagonal_relaxed")
 
     @property
@@ -252,6 +246,15 @@ class Dataset:
     def __repr__(self) -> str:
         speeds = ", ".join(rpm_label(s) for s in self.speeds)
         return f"Dataset({str(self.root)!r}, speeds=[{speeds}], runs={len(self._meta)})"
+
+
+def scan_run(paths: Sequence[Path], rpm: float, run: int) -> pl.LazyFrame:
+    """The part files of one run as one LazyFrame with the partition columns ``rpm`` and
+    ``run`` (HIVE_SCHEMA's types) set from the run's key, not parsed from the path: polars would
+    take every ``name=value`` component of an absolute path for a partition column, the
+    dataset's parent directories (say ``/data/mu=0.4/``) included."""
+    return pl.scan_parquet([str(p) for p in paths], hive_partitioning=False).with_columns(
+        pl.lit(rpm, HIVE_SCHEMA["rpm"]).alias("rpm"), pl.lit(run, HIVE_SCHEMA["run"]).alias("run"))
 
 
 def _check_consistent(key: RunKey, label: str, metas: list[dict[str, Any]], where: Path) -> dict:

@@ -21,9 +21,8 @@ from pathlib import Path
 
 import polars as pl
 
-from drumrheo.data.dataset import Dataset
+from drumrheo.data.dataset import Dataset, scan_run
 from drumrheo.data.paths import run_of_part
-from drumrheo.data.schemas import HIVE_SCHEMA
 from drumrheo.fields.sums import OVERLAP_COLUMNS, SpeedInfo
 
 
@@ -227,9 +226,9 @@ def field_sums(files: Sequence[Path], info: SpeedInfo, cell: float, exact: bool)
     only."""
     raws = []
     for run in info.runs:
-        mine = [str(f) for f in files if run_of_part(f) == run]
+        mine = [f for f in files if run_of_part(f) == run]
         if not mine:
             continue
-        lf = pl.scan_parquet(mine, hive_partitioning=True, hive_schema=HIVE_SCHEMA)
+        lf = scan_run(mine, info.rpm, run)
         raws.append(collect(field_sums_query(lf, info, cell, exact=exact)))
     return pl.concat(raws)
