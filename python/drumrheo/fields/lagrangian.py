@@ -56,6 +56,7 @@ import numpy as np
 import polars as pl
 
 from drumrheo.data.dataset import Dataset
+from drumrheo.data.footers import Footers
 from drumrheo.data.paths import run_of_part
 from drumrheo.errors import ConfigError
 from drumrheo.fields import native
@@ -137,7 +138,7 @@ def lagrangian_fields(ds: Dataset, speeds: dict[float, SpeedInfo], cell: float, 
             window[f"{rpm:g}/{run}"] = lookback_frames(n_frames)
             jobs.append((rpm, info, run, mine, n_frames))
     if kernel == "native":
-        tables, rows = _native(jobs, cell, convention, cutoff, threads)
+        tables, rows = _native(jobs, cell, convention, cutoff, threads, ds.footers)
     else:
         from drumrheo.fields.lagrangian_reference import run_jobs
 
@@ -156,7 +157,8 @@ def grid_half(info: SpeedInfo, cell: float) -> int:
 
 
 def _native(jobs: Sequence[tuple[float, SpeedInfo, int, list[Path], int]], cell: float,
-            convention: str, cutoff: float, threads: int) -> tuple[list[pl.DataFrame], int]:
+            convention: str, cutoff: float, threads: int, footers: Footers
+            ) -> tuple[list[pl.DataFrame], int]:
     """Per-run cell sums (run, ix, iz, n_l, s_l, n_d, s_d, rpm) by the compiled pass, one call
     per speed (its runs in parallel), and the grain-rows read."""
     tables = []
@@ -167,7 +169,7 @@ def _native(jobs: Sequence[tuple[float, SpeedInfo, int, list[Path], int]], cell:
         out = native.lagrangian_sums(
             [run for _, _, run, _, _ in mine], [files for *_, files, _ in mine],
             [lookback_frames(n) for *_, n in mine], info, cell, grid_half(info, cell),
-            _CONVENTION[convention], cutoff, MIN_NEIGHBOURS, threads)
+            _CONVENTION[convention], cutoff, MIN_NEIGHBOURS, threads, footers)
         rows += int(out["rows"].sum())
         tables.append(pl.DataFrame({
             "run": out["run"], "ix": out["ix"], "iz": out["iz"],

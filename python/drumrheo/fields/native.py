@@ -80,14 +80,15 @@ def affine_fits(p0: np.ndarray, p1: np.ndarray, cutoff: float, min_neighbours: i
 
 def lagrangian_sums(runs: Sequence[int], files: Sequence[Sequence[Path]], windows: Sequence[int],
                     info: SpeedInfo, cell: float, half: int, factor: float, cutoff: float,
-                    min_neighbours: int, threads: int) -> dict[str, np.ndarray]:
+                    min_neighbours: int, threads: int, footers: Footers | None = None
+                    ) -> dict[str, np.ndarray]:
     """The compiled Lagrangian pass over runs of one speed (`lagrangian.lagrangian_fields`):
     per-cell sums of every run, and the grain-rows read per run."""
     from drumrheo import _core
 
     e_x, e_z = info.basis()
     flat = [f for fs in files for f in fs]
-    with kernel_readable(flat) as readable:
+    with kernel_readable(flat, footers) as readable:
         copies = dict(zip(flat, readable, strict=True))
         return _core.lagrangian_sums(
             list(runs), [[str(copies[f]) for f in fs] for fs in files], list(windows),
