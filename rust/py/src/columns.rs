@@ -3,6 +3,8 @@
 //! array is writable and owns its memory; arrays coming in are read through the buffer
 //! protocol ([`pyo3::buffer::PyBuffer`]).
 
+use std::borrow::Cow;
+
 use pyo3::prelude::*;
 use pyo3::sync::PyOnceLock;
 use pyo3::types::PyByteArray;
@@ -40,14 +42,20 @@ impl Element for bool {
     }
 }
 
-/// A column that converts into a one-dimensional numpy array when it is handed to Python.
-pub(crate) struct Column<T>(Vec<T>);
+/// A column that converts into a one-dimensional numpy array when it is handed to Python; it
+/// borrows or owns its values, since they are copied into the array either way.
+pub(crate) struct Column<'a, T: Element>(Cow<'a, [T]>);
 
-pub(crate) fn array<T: Element>(values: Vec<T>) -> Column<T> {
-    Column(values)
+pub(crate) fn array<T: Element>(values: Vec<T>) -> Column<'static, T> {
+    Column(Cow::Owned(values))
 }
 
-impl<'py, T: Element> IntoPyObject<'py> for Column<T> {
+/// [`array`] of values the caller keeps (a reused buffer): copied once, into the array.
+pub(crate) fn array_of<T: Element>(values: &[T]) -> Column<'_, T> {
+    Column(Cow::Borrowed(values))
+}
+
+impl<'py, T: Element> IntoPyObject<'py> for Column<'_, T> {
     type Target = PyAny;
     type Output = Bound<'py, PyAny>;
     type Error = PyErr;
@@ -55,7 +63,7 @@ impl<'py, T: Element> IntoPyObject<'py> for Column<T> {
     fn into_pyobject(self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         static FROMBUFFER: PyOnceLock<Py<PyAny>> = PyOnceLock::new();
         let bytes = PyByteArray::new_with(py, self.0.len() * T::SIZE, |buf| {
-            for (out, value) in buf.chunks_exact_mut(T::SIZE).zip(self.0) {
+            for (out, value) in buf.chunks_exact_mut(T::SIZE).zip(self.0.iter().copied()) {
                 value.write(out);
             }
             Ok(())

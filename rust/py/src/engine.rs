@@ -8,7 +8,7 @@ use drumrheo_engine::{ContactRecords, GrainRecords, World};
 use drumrheo_run::packing::{build_world, settle};
 use drumrheo_run::{state_file, DrumConfig};
 
-use crate::columns::array;
+use crate::columns::{array, array_of};
 use crate::Result;
 
 /// One simulated drum.
@@ -150,19 +150,19 @@ impl PyWorld {
     /// Per-grain state and contact moments by grain id, as numpy arrays.
     fn grains<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         self.world.grain_records(&mut self.grains);
-        let g = self.grains.clone();
+        let g = &self.grains;
         let d = PyDict::new(py);
-        d.set_item("radius", array(g.radius))?;
-        d.set_item("x", array(g.x))?;
-        d.set_item("y", array(g.y))?;
-        d.set_item("vx", array(g.vx))?;
-        d.set_item("vy", array(g.vy))?;
-        d.set_item("omega", array(g.omega))?;
-        d.set_item("sxx", array(g.sxx))?;
-        d.set_item("sxy", array(g.sxy))?;
-        d.set_item("syx", array(g.syx))?;
-        d.set_item("syy", array(g.syy))?;
-        d.set_item("n_contacts", array(g.n_contacts))?;
+        d.set_item("radius", array_of(&g.radius))?;
+        d.set_item("x", array_of(&g.x))?;
+        d.set_item("y", array_of(&g.y))?;
+        d.set_item("vx", array_of(&g.vx))?;
+        d.set_item("vy", array_of(&g.vy))?;
+        d.set_item("omega", array_of(&g.omega))?;
+        d.set_item("sxx", array_of(&g.sxx))?;
+        d.set_item("sxy", array_of(&g.sxy))?;
+        d.set_item("syx", array_of(&g.syx))?;
+        d.set_item("syy", array_of(&g.syy))?;
+        d.set_item("n_contacts", array_of(&g.n_contacts))?;
         Ok(d)
     }
 
