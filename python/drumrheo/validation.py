@@ -121,7 +121,7 @@ def reference_config(ds: Dataset) -> tuple[dict[str, Any], list[str]]:
 
 
 def analyse_each_run(ds: Dataset, rpm: float, where: Path, label: str,
-                      say: Callable[[str], None]) -> list[Any]:
+                     say: Callable[[str], None]) -> list[Any]:
     from drumrheo.analysis import analyze
     from drumrheo.report.comparison import measure_run
 

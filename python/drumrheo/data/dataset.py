@@ -217,8 +217,8 @@ class Dataset:
             return None
         keys = [k for k in sorted(self._meta) if rpm is None or k[0] == rpm]
         if table in EXACT_TYPES:
-            return pl.concat([scan_run(self._runs[k].files.get(table, []), *k) for k in keys
-                              if self._runs[k].files.get(table)])
+            return pl.concat([scan_run(files, *k) for k in keys
+                              if (files := self._runs[k].files.get(table))])
         types = dict(pl.DataFrame(pa.table({f.name: pa.array([], f.type)
                                             for f in SCHEMAS[table]})).schema)
         frames = []
