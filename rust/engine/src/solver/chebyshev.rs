@@ -14,8 +14,12 @@
 //! Accelerated, a step is checked at least every 10 sweeps (with the same sweep cap). A check
 //! whose worst criterion is more than 1.5 times the best of the step so far (ρ too large for
 //! this problem, or the active set changing) restarts the acceleration from plain sweeps with the
-//! gap 1 − ρ grown 1.5 times; below ρ = 1/2 it stops, so a step falls back to plain NLGS instead
-//! of cycling. (Without these rules the paper drum, checked every 50 sweeps, met steps that
+//! gap 1 − ρ grown 1.5 times; so does a stall, `STALL_CHECKS` checks in a row without progress
+//! (the extrapolation can also settle into a cycle a few times above the tolerance: on the quick
+//! drum at ρ = 0.98 about 2 steps in 10³ ran to the 10⁴-sweep cap at 3–8·tol where plain NLGS
+//! converges in 230 sweeps; 20 checks, not 5 or 10, also kept the drum at LMGC90's settings at
+//! 0 of 100 steps at its 10³ cap, against 2–4 without the rule or with a shorter one);
+//! below ρ = 1/2 it stops, so a step falls back to plain NLGS instead of cycling. (Without these rules the paper drum, checked every 50 sweeps, met steps that
 //! cycled to the sweep cap; restarting at any rise, the drum at LMGC90's settings lost most of
 //! the gain.)
 //!
@@ -25,7 +29,7 @@
 //! [`Accelerated`]; the scalar and the blocked path, on one thread or several (each thread its
 //! part of the pass), do the same element-wise operations, so they give the same bits.
 
-use super::criteria::{self, Sums};
+use super::criteria::{self, Sums, Sweep};
 use super::lanes::Lane;
 use super::{BodyVel, SolveReport, SolverContact, SolverSettings};
 
@@ -38,11 +42,14 @@ const MAX_CHECK_EVERY: u32 = 10;
 const RESTART_GROWTH: f64 = 1.5;
 /// At a restart the gap 1 − ρ grows by this factor.
 const RESTART_GAP_FACTOR: f64 = 1.5;
+/// Accelerated checks in a row without progress on the step's best worst criterion
+/// ([`criteria::progressed`]) before the acceleration restarts: a stalled extrapolation.
+const STALL_CHECKS: u32 = 20;
 
 /// A solver state the acceleration can drive: a sweep, and two iterate slots.
 pub(super) trait Accelerated {
     /// One Gauss–Seidel sweep; a checking sweep returns its `Quad` sums.
-    fn sweep(&mut self, check: bool) -> Sums;
+    fn sweep(&mut self, sweep: Sweep) -> Sums;
     /// Copies the current iterate into slot `slot` (0 or 1).
     fn save(&mut self, slot: usize);
     /// x ← ω (x − iterate[slot]) + iterate[slot] element by element, then iterate[slot] ← x.
@@ -53,9 +60,9 @@ pub(super) trait Accelerated {
 /// (`pass(slot, None)` saves, `pass(slot, Some(ω))` combines).
 pub(super) struct Closures<S, P>(pub(super) S, pub(super) P);
 
-impl<S: FnMut(bool) -> Sums, P: FnMut(usize, Option<f64>)> Accelerated for Closures<S, P> {
-    fn sweep(&mut self, check: bool) -> Sums {
-        (self.0)(check)
+impl<S: FnMut(Sweep) -> Sums, P: FnMut(usize, Option<f64>)> Accelerated for Closures<S, P> {
+    fn sweep(&mut self, sweep: Sweep) -> Sums {
+        (self.0)(sweep)
     }
     fn save(&mut self, slot: usize) {
         (self.1)(slot, None)
@@ -76,6 +83,7 @@ pub(super) fn iterate(
     state.save(0);
     let (mut omega, mut k, mut m, mut rho) = (1.0, 0u32, 0usize, rho);
     let mut best_worst = f64::INFINITY;
+    let mut since_best = 0u32;
     // Checked at least every MAX_CHECK_EVERY sweeps, with the same sweep cap: a burst of
     // accelerated sweeps that goes wrong is caught before it has undone much.
     let every = settings.check_every.clamp(1, MAX_CHECK_EVERY);
@@ -84,16 +92,24 @@ pub(super) fn iterate(
         max_checks: (settings.check_every.max(1) * settings.max_checks).div_ceil(every),
         ..*settings
     };
-    criteria::iterate(n, settings, |check| {
-        let sums = state.sweep(check);
+    criteria::iterate(n, settings, |sweep| {
+        let check = sweep.check;
+        let sums = state.sweep(sweep);
         k += 1;
         m += 1;
         if check {
             let worst = criteria::criteria(&sums, n, settings).worst();
-            if worst > RESTART_GROWTH * best_worst {
+            since_best = if worst < best_worst {
+                0
+            } else {
+                since_best + 1
+            };
+            let stalled = since_best >= STALL_CHECKS && rho >= 0.5;
+            if worst > RESTART_GROWTH * best_worst || stalled {
                 k = 0;
                 rho = 1.0 - RESTART_GAP_FACTOR * (1.0 - rho);
                 best_worst = worst;
+                since_best = 0;
             }
             best_worst = best_worst.min(worst);
         }
@@ -156,5 +172,53 @@ impl ScalarIterates {
             c.r_t = combine_value(c.r_t, p.1, omega);
             *p = (c.r_n, c.r_t);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::solver::QuadDefinition;
+
+    /// A stand-in for NLGS whose worst criterion falls by 10 % per plain sweep, and which an
+    /// accelerated combination throws back to 3·tol: the cycle the quick drum met, where the
+    /// criterion neither converges nor rises.
+    struct Cycling {
+        worst: f64,
+        tol: f64,
+    }
+
+    impl Accelerated for Cycling {
+        fn sweep(&mut self, _sweep: Sweep) -> Sums {
+            self.worst *= 0.9;
+            Sums::with_worst(self.worst, self.tol)
+        }
+        fn save(&mut self, _slot: usize) {}
+        fn combine(&mut self, _slot: usize, _omega: f64) {
+            self.worst = 3.0;
+        }
+    }
+
+    #[test]
+    fn a_stalled_acceleration_restarts_and_falls_back_to_plain_sweeps() {
+        let settings = SolverSettings {
+            tol: 1e-3,
+            check_every: 10,
+            max_checks: 1000,
+            relaxation: 1.0,
+            quad: QuadDefinition::AfterSolve,
+            chebyshev: Some(0.98),
+        };
+        let mut state = Cycling {
+            worst: 50.0,
+            tol: settings.tol,
+        };
+        let report = iterate(1, &settings, 0.98, &mut state);
+        // ρ 0.98 reaches 1/2 after 9 restarts of at most DELAY + STALL_CHECKS checks each.
+        let bound = 9 * (DELAY + STALL_CHECKS * MAX_CHECK_EVERY) + 100;
+        assert!(
+            report.converged && report.sweeps < bound,
+            "{report:?}, bound {bound}"
+        );
     }
 }

@@ -39,8 +39,8 @@ mod tests;
 mod update;
 
 pub use blocks::Workspace;
-use criteria::Sums;
 pub use criteria::{Criteria, QuadDefinition};
+use criteria::{Sums, Sweep};
 pub use scalar::reference_sweep;
 pub use schedule::Schedule;
 
@@ -159,7 +159,7 @@ fn solve_packed(
     settings: &SolverSettings,
     pool: Option<&rayon::ThreadPool>,
 ) -> SolveReport {
-    let (relaxation, quad) = (settings.relaxation, settings.quad);
+    let quad = settings.quad;
     let Workspace {
         blocks,
         task_blocks,
@@ -171,7 +171,7 @@ fn solve_packed(
     let blocks = Shared(blocks.as_mut_ptr());
     let bodies = Shared(bodies.as_mut_ptr());
     let task_blocks = &*task_blocks;
-    let sweep_task = |t: usize, check: bool| {
+    let sweep_task = |t: usize, Sweep { check, relaxation }: Sweep| {
         let range = task_blocks[t]..task_blocks[t + 1];
         // SAFETY: AVX2 was detected by the caller and `pack` checked every body index. Task t
         // owns its blocks; tasks swept at the same time are of one phase, which `pack` checked
@@ -194,8 +194,8 @@ fn solve_packed(
     let Some(rho) = settings.chebyshev else {
         return match parallel {
             Some(pool) => parallel::iterate(pool, n, settings, schedule, &work, &sweep_task, None),
-            None => criteria::iterate(n, settings, |check| {
-                sweep_in_order(schedule, check, &sweep_task)
+            None => criteria::iterate(n, settings, |sweep| {
+                sweep_in_order(schedule, sweep, &sweep_task)
             }),
         };
     };
@@ -234,7 +234,7 @@ fn solve_packed(
             settings,
             rho,
             &mut chebyshev::Closures(
-                |check| sweep_in_order(schedule, check, &sweep_task),
+                |sweep| sweep_in_order(schedule, sweep, &sweep_task),
                 |slot, omega| pass(0, 1, slot, omega),
             ),
         ),
@@ -287,14 +287,14 @@ impl AccelPass {
 /// One sweep of every task in order, with the sweep's sums by [`criteria::sweep_sums`].
 fn sweep_in_order(
     schedule: &Schedule,
-    check: bool,
-    mut sweep_task: impl FnMut(usize, bool) -> Sums,
+    sweep: Sweep,
+    mut sweep_task: impl FnMut(usize, Sweep) -> Sums,
 ) -> Sums {
     // `sweep_sums` takes every item in order, so each task is swept once, in task order; only a
     // checking sweep's sums count.
     criteria::sweep_sums((0..schedule.tasks()).map(|t| {
-        let s = sweep_task(t, check);
-        (check && !schedule.task(t).is_empty(), s)
+        let s = sweep_task(t, sweep);
+        (sweep.check && !schedule.task(t).is_empty(), s)
     }))
 }
 
@@ -310,9 +310,9 @@ pub fn solve_scalar(
         return NOTHING_TO_SOLVE;
     }
     assert_eq!(schedule.contacts(), contacts.len(), "schedule and contacts");
-    let (relaxation, quad) = (settings.relaxation, settings.quad);
-    let sweep = |contacts: &mut [SolverContact], bodies: &mut [BodyVel], check: bool| {
-        sweep_in_order(schedule, check, |t, check| {
+    let quad = settings.quad;
+    let sweep = |contacts: &mut [SolverContact], bodies: &mut [BodyVel], sweep: Sweep| {
+        sweep_in_order(schedule, sweep, |t, Sweep { check, relaxation }| {
             let task = &mut contacts[schedule.task(t)];
             if check {
                 scalar::sweep::<true>(task, bodies, relaxation, quad)
@@ -332,7 +332,7 @@ pub fn solve_scalar(
             };
             chebyshev::iterate(n, settings, rho, &mut state)
         }
-        None => criteria::iterate(n, settings, |check| sweep(contacts, bodies, check)),
+        None => criteria::iterate(n, settings, |s| sweep(contacts, bodies, s)),
     }
 }
 
@@ -344,11 +344,11 @@ struct ScalarAccel<'a, F> {
     sweep: F,
 }
 
-impl<F: Fn(&mut [SolverContact], &mut [BodyVel], bool) -> Sums> chebyshev::Accelerated
+impl<F: Fn(&mut [SolverContact], &mut [BodyVel], Sweep) -> Sums> chebyshev::Accelerated
     for ScalarAccel<'_, F>
 {
-    fn sweep(&mut self, check: bool) -> Sums {
-        (self.sweep)(self.contacts, self.bodies, check)
+    fn sweep(&mut self, sweep: Sweep) -> Sums {
+        (self.sweep)(self.contacts, self.bodies, sweep)
     }
     fn save(&mut self, slot: usize) {
         self.iterates.pass(self.contacts, self.bodies, slot, None);

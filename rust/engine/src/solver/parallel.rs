@@ -19,7 +19,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Condvar, Mutex};
 
 use super::chebyshev;
-use super::criteria::{self, sweep_sums, Sums};
+use super::criteria::{self, sweep_sums, Sums, Sweep};
 use super::schedule::Schedule;
 use super::{SolveReport, SolverSettings};
 
@@ -126,7 +126,7 @@ fn shares(schedule: &Schedule, work: &dyn Fn(usize) -> usize, threads: usize) ->
 pub(super) type Acceleration<'a> = (f64, &'a (dyn Fn(usize, usize, usize, Option<f64>) + Sync));
 
 /// [`criteria::iterate`] (or [`chebyshev::iterate`] with `accel`) with every sweep spread over
-/// the threads of `pool`. `sweep_task(t, check)` sweeps task t and returns its sums; it is
+/// the threads of `pool`. `sweep_task(t, sweep)` sweeps task t and returns its sums; it is
 /// called at the same time only for tasks of one phase. `work(t)` is the task's cost (its block
 /// count), for the sharing.
 pub(super) fn iterate(
@@ -135,7 +135,7 @@ pub(super) fn iterate(
     settings: &SolverSettings,
     schedule: &Schedule,
     work: &dyn Fn(usize) -> usize,
-    sweep_task: &(dyn Fn(usize, bool) -> Sums + Sync),
+    sweep_task: &(dyn Fn(usize, Sweep) -> Sums + Sync),
     accel: Option<Acceleration<'_>>,
 ) -> SolveReport {
     let threads = pool.current_num_threads();
@@ -157,10 +157,11 @@ pub(super) fn iterate(
     let reports = pool.broadcast(|ctx| {
         let me = ctx.index();
         let mut set = 0usize;
-        let sweep = |check: bool| {
+        let sweep = |sweep: Sweep| {
+            let check = sweep.check;
             for &p in &busy_phases {
                 for &t in &shares[p * threads + me] {
-                    let s = sweep_task(t, check);
+                    let s = sweep_task(t, sweep);
                     if check {
                         // SAFETY: this thread owns task t (see `SharedSums`).
                         unsafe { *sums.slot(t, set) = s };
