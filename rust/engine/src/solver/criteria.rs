@@ -16,13 +16,14 @@ pub(super) fn progressed(worst: f64, best: f64) -> bool {
 
 /// Sweeps without progress after which a step is taken to cycle: NLGS at
 /// relaxation 1 can circle a solution of a frictional problem without reaching it (on the quick
-/// drum about one step in 10⁴ stayed at 1.5–3·tol up to the 10⁴-sweep cap, and converged in
-/// 280–310 sweeps at relaxation 0.9 from the same state).
+/// drum about one step in 10⁴ stayed at 1–8·tol up to the 10⁴-sweep cap; from the same states,
+/// at relaxation 0.36 or 0.2 throughout, all of them converged in 170–890 sweeps, and one did not
+/// at 0.6 or 0.9).
 const CYCLE_SWEEPS: u32 = 300;
 /// A cycling step's relaxation is multiplied by this factor, for the rest of the step…
-const RESCUE_FACTOR: f64 = 0.9;
-/// … unless it is already this low.
-const RESCUE_FLOOR: f64 = 0.5;
+const RESCUE_FACTOR: f64 = 0.5;
+/// … unless that would take it below this.
+const RESCUE_FLOOR: f64 = 0.2;
 
 /// What the driver asks of one sweep.
 #[derive(Debug, Clone, Copy, PartialEq)]
