@@ -166,7 +166,7 @@ fn main() {
              [--seconds S (0.5) | --steps N] [--spinup S (1)] \
              [--order bottomup|topdown|shuffled] [--streams K] [--walls-last] [--cold] \
              [--quad after|lmgc90] [--max-checks M] [--relax W] [--trace] \
-             [--prep-max-checks M] [--e-n E] [--activation predicted|gap] \
+             [--prep-max-checks M] [--e-n E] [--activation predicted|gap|closing] \
              [--prep-activation predicted|gap] [--state FILE] [--threads T (1)] \
              [--domains D (the engine's choice)] [--chebyshev RHO] [--check-every K]"
         );
@@ -205,15 +205,17 @@ fn main() {
         let prep_checks = value("--prep-max-checks", 0.0) as u32;
         let activation = match text("--activation") {
             Some("gap") => Activation::GapTerm,
+            Some("closing") => Activation::ClosingGap,
             Some("predicted") | None => Activation::PredictedGap,
-            Some(other) => panic!("--activation {other}: predicted or gap"),
+            Some(other) => panic!("--activation {other}: predicted, gap or closing"),
         };
         // --prep-activation: the activation of the deposit and spin-up, if not --activation's.
         let prep_activation = match text("--prep-activation") {
             Some("gap") => Activation::GapTerm,
+            Some("closing") => Activation::ClosingGap,
             Some("predicted") => Activation::PredictedGap,
             None => activation,
-            Some(other) => panic!("--prep-activation {other}: predicted or gap"),
+            Some(other) => panic!("--prep-activation {other}: predicted, gap or closing"),
         };
         let mut w = match text("--state") {
             Some(path) => {

@@ -67,6 +67,11 @@ pub enum Activation {
     /// during the step is stopped at contact (g(q_{k+1}) ≥ 0 to first order). Closed contacts
     /// are treated as by `PredictedGap`.
     GapTerm,
+    /// `GapTerm` for the open candidates that close within the step at twice their velocity at
+    /// the start of the step, g̃ + 2θh u⁻_n < 0: the impacts, without a local solve per sweep for
+    /// every open neighbour within the alert distance (most of which are at rest relative to
+    /// the grain or moving apart).
+    ClosingGap,
 }
 
 impl Activation {
@@ -75,13 +80,18 @@ impl Activation {
         match self {
             Activation::PredictedGap => "predicted_gap",
             Activation::GapTerm => "gap_term",
+            Activation::ClosingGap => "closing_gap",
         }
     }
 
     pub fn from_name(name: &str) -> Option<Self> {
-        [Activation::PredictedGap, Activation::GapTerm]
-            .into_iter()
-            .find(|a| a.name() == name)
+        [
+            Activation::PredictedGap,
+            Activation::GapTerm,
+            Activation::ClosingGap,
+        ]
+        .into_iter()
+        .find(|a| a.name() == name)
     }
 }
 

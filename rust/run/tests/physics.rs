@@ -156,6 +156,33 @@ fn impact_within_a_step_penetrates_with_the_predicted_gap_and_stops_with_the_gap
         e * v_stop
     );
     assert!((-gap[1] - (1.0 - e) * g_pred).abs() < tol, "{}", -gap[1]);
+    // Closing gap: the same impact (g̃ + 2θh u⁻_n = gap0 − 3θhv < 0) enters the step, bit for bit
+    // as with the gap term.
+    assert_eq!(impact_within_a_step(Activation::ClosingGap), (gap, vy));
+}
+
+/// With `closing_gap` an open candidate enters only if it closes within the step at twice its
+/// velocity at the start of the step; with `gap_term` every open candidate does.
+#[test]
+fn closing_gap_lets_in_only_the_candidates_that_close() {
+    let (r, h) = (1.65e-3, 1e-3);
+    let contacts = |activation: Activation, gap0: f64, v: f64| {
+        let mut p = params(h, 0.0);
+        p.activation = activation;
+        p.alert = 0.6e-3;
+        let mut w = World::new(p, one_disk(0.0, r + gap0, r)).with_segment([-1.0, 0.0], [1.0, 0.0]);
+        w.grains.vy[0] = -v;
+        w.step().unwrap();
+        w.contacts().gap.len()
+    };
+    // At rest 0.3 mm above the plane, within the alert distance: open and not closing.
+    assert_eq!(contacts(Activation::GapTerm, 0.3e-3, 0.0), 1);
+    assert_eq!(contacts(Activation::ClosingGap, 0.3e-3, 0.0), 0);
+    // Moving away: not closing either.
+    assert_eq!(contacts(Activation::ClosingGap, 0.3e-3, -0.2), 0);
+    // g̃ = 0.5 mm − θhv enters when g̃ − 2θhv < 0, i.e. v > 0.5 mm / (3θh) = 0.33 m/s.
+    assert_eq!(contacts(Activation::ClosingGap, 0.5e-3, 0.3), 0);
+    assert_eq!(contacts(Activation::ClosingGap, 0.5e-3, 0.4), 1);
 }
 
 #[test]

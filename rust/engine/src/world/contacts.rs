@@ -75,7 +75,8 @@ impl World {
     /// A contact closed at q̃ (g̃ ≤ 0) gets Newton restitution, e U⁻ in its constant term. With
     /// [`Activation::GapTerm`] an open candidate (0 < g̃ < alert) enters too, with g̃/(θh) in
     /// place of the restitution term: x_{k+1} = q̃ + θh v_{k+1}, so Ũ_n = u_n + g̃/(θh) ≥ 0 is
-    /// g(q_{k+1}) ≥ 0 to first order, and the law needs no other change.
+    /// g(q_{k+1}) ≥ 0 to first order, and the law needs no other change. With
+    /// [`Activation::ClosingGap`] only the open candidates with g̃ + 2θh U⁻_n < 0 do.
     pub(super) fn prepare_contacts(&mut self) {
         let n = self.grains.len();
         let wall_body = n as u32;
@@ -86,8 +87,14 @@ impl World {
         let mut walls = std::mem::take(&mut self.wall_scratch);
         let p = &self.params;
         let g = &self.grains;
-        let gap_term = p.activation == Activation::GapTerm;
         let theta_h = p.theta * p.dt;
+        // Whether an open candidate (g̃ > 0) with normal velocity u⁻_n at the step's start
+        // enters the step.
+        let open_enters = |gap: f64, u_minus_n: f64| match p.activation {
+            Activation::PredictedGap => false,
+            Activation::GapTerm => true,
+            Activation::ClosingGap => gap + 2.0 * theta_h * u_minus_n < 0.0,
+        };
         for i in 0..n {
             let (xi, yi, ri) = (self.x_pred[i], self.y_pred[i], g.radius[i]);
             walls.clear();
@@ -113,12 +120,12 @@ impl World {
             candidates += walls.len() as u32;
             for &(partner, gap, nrm, wall_ut) in &walls {
                 let open = gap > 0.0;
-                if open && !gap_term {
+                let v = self.v_begin[i];
+                let u_minus_n = v[0] * nrm[0] + v[1] * nrm[1];
+                if open && !open_enters(gap, u_minus_n) {
                     continue;
                 }
-                let v = self.v_begin[i];
                 let mi = g.inv_mass[i];
-                let u_minus_n = v[0] * nrm[0] + v[1] * nrm[1];
                 let u_minus_t = -v[0] * nrm[1] + v[1] * nrm[0] - ri * v[2] + wall_ut;
                 let (r_n, r_t) = self.warm_impulse(key(i as u32, partner));
                 let (u_const_n, u_const_t) = if open {
@@ -165,13 +172,16 @@ impl World {
             let (ri, rj) = (g.radius[iu], g.radius[ju]);
             let gap = dist - ri - rj;
             let open = gap > 0.0;
-            if (open && !gap_term) || dist == 0.0 {
+            if dist == 0.0 || (open && p.activation == Activation::PredictedGap) {
                 continue;
             }
             let nrm = [dx / dist, dy / dist];
             let (vi, vj) = (self.v_begin[iu], self.v_begin[ju]);
             let (dvx, dvy) = (vi[0] - vj[0], vi[1] - vj[1]);
             let u_minus_n = dvx * nrm[0] + dvy * nrm[1];
+            if open && !open_enters(gap, u_minus_n) {
+                continue;
+            }
             let u_minus_t = -dvx * nrm[1] + dvy * nrm[0] - ri * vi[2] - rj * vj[2];
             let (mi, mj) = (g.inv_mass[iu], g.inv_mass[ju]);
             let w_nn = mi + mj;

@@ -71,7 +71,8 @@ pub struct SolverSection {
     /// A grain faster than this (m/s) stops the run: something blew up.
     pub max_speed: f64,
     /// Which candidates enter the contact problem: `predicted_gap` (g(q̃) ≤ 0, LMGC90's
-    /// RST_CLB) or `gap_term` (also open candidates, u_n + g/(θh) ≥ 0); docs/physics.md §2.4.
+    /// RST_CLB), `gap_term` (also open candidates, u_n + g/(θh) ≥ 0) or `closing_gap` (only the
+    /// open candidates closing within the step); docs/physics.md §2.4.
     pub activation: String,
     /// Chebyshev acceleration of the NLGS sweeps with this Gauss–Seidel spectral radius; 0 for
     /// plain NLGS (docs/physics.md §2.5).

@@ -175,7 +175,7 @@ impl DrumConfig {
             return Err(bad(
                 "solver.activation",
                 format!("{:?}", s.activation),
-                "\"predicted_gap\" or \"gap_term\"",
+                "\"predicted_gap\", \"gap_term\" or \"closing_gap\"",
             ));
         }
         finite("solver.chebyshev_rho", s.chebyshev_rho)?;
