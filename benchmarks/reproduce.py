@@ -54,7 +54,7 @@ def quick(out: Path | None, workers: int | None) -> dict:
           f"analyze + figures + report {timing['analyze_s']:.1f} s, "
           f"process start {result['startup_s']:.1f} s); "
           f"{result['figures_in_report']} figures in the report; "
-          f"budget 300 s -> ratio {wall / 300:.2f}")
+          f"issue 10 budget 180 s -> ratio {wall / 180:.2f}")
     for label, s in sorted(timing["run_wall_s"].items()):
         print(f"  {label}: {s:.1f} s")
     return result

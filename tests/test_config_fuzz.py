@@ -111,7 +111,8 @@ def near(default: Any) -> st.SearchStrategy[Any]:
     if isinstance(default, float):
         return st.sampled_from(SCALES).map(lambda s: default * s)
     if isinstance(default, str):
-        return st.sampled_from(["predicted_gap", "gap_term", "gap", "", default.upper()])
+        return st.sampled_from(["predicted_gap", "gap_term", "closing_gap", "gap", "",
+                                default.upper()])
     if isinstance(default, list):
         return st.lists(st.sampled_from([60.0, -60.0, 120.0, 30.0, 1e-3, 1e6, 0.0, 59.999]),
                         max_size=3)

@@ -58,14 +58,16 @@ def test_partial_toml_out_of_range_names_the_field(tmp_path: Path,
 
 
 def test_activation_is_a_named_choice(tmp_path: Path) -> None:
-    """solver.activation (docs/physics.md §2.4): the default, the alternative, and one line
+    """solver.activation (docs/physics.md §2.4): the default, the alternatives, and one line
     naming the field and the allowed values for anything else."""
     assert load_config("paper")["solver"]["activation"] == "predicted_gap"
     path = tmp_path / "c.toml"
-    path.write_text('preset = "quick"\n[solver]\nactivation = "gap_term"\n')
-    assert load_config(path)["solver"]["activation"] == "gap_term"
+    for name in ["gap_term", "closing_gap"]:
+        path.write_text(f'preset = "quick"\n[solver]\nactivation = "{name}"\n')
+        assert load_config(path)["solver"]["activation"] == name
     for bad, message in [
-        ('"gap"', 'solver.activation = "gap": allowed "predicted_gap" or "gap_term"'),
+        ('"gap"', 'solver.activation = "gap": allowed "predicted_gap", "gap_term" or '
+                  '"closing_gap"'),
         ("1.0", "solver.activation = 1.0: allowed a string"),
     ]:
         path.write_text(f'preset = "quick"\n[solver]\nactivation = {bad}\n')
