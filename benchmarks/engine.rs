@@ -167,7 +167,7 @@ fn main() {
              [--order bottomup|topdown|shuffled] [--streams K] [--walls-last] [--cold] \
              [--quad after|lmgc90] [--max-checks M] [--relax W] [--trace] \
              [--prep-max-checks M] [--e-n E] [--activation predicted|gap|closing] \
-             [--prep-activation predicted|gap] [--state FILE] [--threads T (1)] \
+             [--prep-activation predicted|gap|closing] [--state FILE] [--threads T (1)] \
              [--domains D (the engine's choice)] [--chebyshev RHO] [--check-every K]"
         );
         return;
@@ -203,20 +203,17 @@ fn main() {
     for mode in modes {
         let config = config_for(mode);
         let prep_checks = value("--prep-max-checks", 0.0) as u32;
-        let activation = match text("--activation") {
-            Some("gap") => Activation::GapTerm,
-            Some("closing") => Activation::ClosingGap,
-            Some("predicted") | None => Activation::PredictedGap,
-            Some(other) => panic!("--activation {other}: predicted, gap or closing"),
+        let activation_of = |flag: &str| {
+            text(flag).map(|name| match name {
+                "predicted" => Activation::PredictedGap,
+                "gap" => Activation::GapTerm,
+                "closing" => Activation::ClosingGap,
+                other => panic!("{flag} {other}: predicted, gap or closing"),
+            })
         };
+        let activation = activation_of("--activation").unwrap_or_default();
         // --prep-activation: the activation of the deposit and spin-up, if not --activation's.
-        let prep_activation = match text("--prep-activation") {
-            Some("gap") => Activation::GapTerm,
-            Some("closing") => Activation::ClosingGap,
-            Some("predicted") => Activation::PredictedGap,
-            None => activation,
-            Some(other) => panic!("--prep-activation {other}: predicted, gap or closing"),
-        };
+        let prep_activation = activation_of("--prep-activation").unwrap_or(activation);
         let mut w = match text("--state") {
             Some(path) => {
                 let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("--state {path}: {e}"));

@@ -14,14 +14,16 @@
 //! Accelerated, a step is checked at least every 10 sweeps (with the same sweep cap). A check
 //! whose worst criterion is more than 1.5 times the best of the step so far (ρ too large for
 //! this problem, or the active set changing) restarts the acceleration from plain sweeps with the
-//! gap 1 − ρ grown 1.5 times; so does a stall, `STALL_CHECKS` checks in a row without progress
-//! (the extrapolation can also settle into a cycle a few times above the tolerance: on the quick
-//! drum at ρ = 0.98 about 2 steps in 10³ ran to the 10⁴-sweep cap at 3–8·tol where plain NLGS
-//! converges in 230 sweeps; 20 checks, not 5 or 10, also kept the drum at LMGC90's settings at
-//! 0 of 100 steps at its 10³ cap, against 2–4 without the rule or with a shorter one);
-//! below ρ = 1/2 it stops, so a step falls back to plain NLGS instead of cycling. (Without these rules the paper drum, checked every 50 sweeps, met steps that
-//! cycled to the sweep cap; restarting at any rise, the drum at LMGC90's settings lost most of
-//! the gain.)
+//! gap 1 − ρ grown 1.5 times; so does a stall, `STALL_CHECKS` checks in a row without a new
+//! best (the extrapolation can also settle into a cycle a few times above the tolerance: on the
+//! quick drum at ρ = 0.98 about 2 steps in 10³ ran to the 10⁴-sweep cap at 3–8·tol where plain
+//! NLGS converges in 230 sweeps; 20 checks, not 5 or 10, also kept the drum at LMGC90's settings
+//! at 0 of 100 steps at its 10³ cap, against 2–4 without the rule or with a shorter one). A
+//! criterion that creeps down by a hair at every check is not a stall here; the cycling rule of
+//! `criteria::iterate`, which asks for 1 % of progress, catches it. Below ρ = 1/2 the
+//! acceleration stops, so a step falls back to plain NLGS instead of cycling. (Without these
+//! rules the paper drum, checked every 50 sweeps, met steps that cycled to the sweep cap;
+//! restarting at any rise, the drum at LMGC90's settings lost most of the gain.)
 //!
 //! Memory traffic is the cost: two iterates are kept, and each combination writes x_{k+1} over
 //! x_{k−1} in the same pass that reads it, so an accelerated sweep streams the impulses and
@@ -42,8 +44,8 @@ const MAX_CHECK_EVERY: u32 = 10;
 const RESTART_GROWTH: f64 = 1.5;
 /// At a restart the gap 1 − ρ grows by this factor.
 const RESTART_GAP_FACTOR: f64 = 1.5;
-/// Accelerated checks in a row without progress on the step's best worst criterion
-/// ([`criteria::progressed`]) before the acceleration restarts: a stalled extrapolation.
+/// Accelerated checks in a row that do not lower the step's best worst criterion before the
+/// acceleration restarts: a stalled extrapolation.
 const STALL_CHECKS: u32 = 20;
 
 /// A solver state the acceleration can drive: a sweep, and two iterate slots.

@@ -10,7 +10,7 @@ use super::{SolveReport, SolverSettings};
 const PROGRESS: f64 = 0.99;
 
 /// Whether `worst` makes progress on the step's `best`.
-pub(super) fn progressed(worst: f64, best: f64) -> bool {
+fn progressed(worst: f64, best: f64) -> bool {
     worst < PROGRESS * best
 }
 
