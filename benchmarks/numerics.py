@@ -57,7 +57,8 @@ def variant_name(overrides: dict[str, dict[str, Any]]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--preset", default="quick")
+    p.add_argument("--preset", default="quick",
+                   help="a shipped preset or a TOML configuration file (default: quick)")
     p.add_argument("--rpm", type=float, required=True)
     p.add_argument("--runs", type=int, default=2)
     p.add_argument("--variant", action="append", required=True,

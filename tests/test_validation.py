@@ -15,7 +15,7 @@ import pytest
 from drumrheo.cli import main
 from drumrheo.config import load_config, run_seed
 from drumrheo.errors import ConfigError
-from drumrheo.report.comparison import centroid_angle_deg, pair_overlaps
+from drumrheo.report.comparison import RunMeasures, centroid_angle_deg, compare, pair_overlaps
 from drumrheo.sim.runner import prepare_output, run_one
 from drumrheo.validation import config_from_metadata
 from tiny_drum import tiny_drum
@@ -86,6 +86,25 @@ def test_pair_overlaps_and_centroid_angle() -> None:
     assert pair_overlaps(np.array([0.0, 5.0]), np.zeros(2), np.ones(2)).size == 0
     # A bed whose centroid sits below and to the right of the centre leans by atan(cx/-cy).
     assert centroid_angle_deg(np.array([1.0]), np.array([-1.0]), np.ones(1)) == pytest.approx(45)
+
+
+def test_difference_in_sd_pools_both_sides_only_when_both_have_runs() -> None:
+    def runs(values: list[float]) -> list[RunMeasures]:
+        curves: dict[str, list[float]] = {"mu": [], "nu": [], "dtheta": [], "weight": []}
+        return [RunMeasures(f"run {k}", {"flowing_layer_thickness_d": v},
+                            {"z_d": [], "ux": [], "nu": []}, curves) for k, v in enumerate(values)]
+
+    def row(ref: list[float], other: list[float]) -> dict[str, Any]:
+        rows = compare(runs(ref), runs(other))["scalars"]
+        return next(r for r in rows if r["key"] == "flowing_layer_thickness_d")
+
+    # One reference realisation against 3 runs: the other side's sd (1.0), as validate reads it.
+    assert row([8.0], [5.0, 6.0, 7.0])["difference_in_sd"] == pytest.approx(2.0)
+    # Two campaigns of 3 runs, sd 1.0 and 3.0: pooled sqrt((2·1 + 2·9)/4) = sqrt(5).
+    assert row([6.0, 9.0, 12.0], [5.0, 6.0, 7.0])["difference_in_sd"] == pytest.approx(
+        3.0 / math.sqrt(5.0))
+    # Several reference runs against one: the reference's sd.
+    assert row([6.0, 9.0, 12.0], [5.0])["difference_in_sd"] == pytest.approx(4.0 / 3.0)
 
 
 def tiny_reference_config() -> dict[str, Any]:

@@ -262,9 +262,24 @@ def _on_grid(runs: Sequence[RunMeasures], z: Sequence[float], name: str) -> np.n
     return out
 
 
+def run_to_run_sd(reference: dict[str, float], other: dict[str, float]) -> float:
+    """The run-to-run standard deviation a difference of means is read against: the other
+    side's when the reference is one realisation (`drumrheo validate`: does it lie within the
+    other code's scatter?), pooled over both sides when each has several runs (two campaigns of
+    one code, `benchmarks/numerics.py`), so that two runs that happen to agree closely on one
+    side do not make an ordinary difference look like tens of sd."""
+    if reference["n"] < 2 or not np.isfinite(reference["sd"]):
+        return other["sd"]
+    if other["n"] < 2 or not np.isfinite(other["sd"]):
+        return reference["sd"]
+    dof = reference["n"] + other["n"] - 2
+    return math.sqrt(((reference["n"] - 1) * reference["sd"] ** 2
+                      + (other["n"] - 1) * other["sd"] ** 2) / dof)
+
+
 def compare(reference: Sequence[RunMeasures], other: Sequence[RunMeasures]) -> dict[str, Any]:
     """The comparison of one speed: each scalar's per-side statistics and the difference in
-    units of the other side's run-to-run standard deviation; profiles on a common z grid;
+    units of the run-to-run standard deviation (`run_to_run_sd`); profiles on a common z grid;
     binned curves (mean and sd over runs per bin)."""
     rows = []
     for key, label, unit in SCALARS:
@@ -272,9 +287,10 @@ def compare(reference: Sequence[RunMeasures], other: Sequence[RunMeasures]) -> d
         oth_runs = [m.scalars.get(key, math.nan) for m in other]
         ref, oth = _stats(ref_runs), _stats(oth_runs)
         diff = ref["mean"] - oth["mean"]
-        sd = oth["sd"]
+        sd = run_to_run_sd(ref, oth)
         rows.append({"key": key, "label": label, "unit": unit, "reference": ref, "drumrheo": oth,
                      "reference_runs": ref_runs, "drumrheo_runs": oth_runs, "difference": diff,
+                     "sd": sd,
                      "difference_in_sd": diff / sd if np.isfinite(sd) and sd > 0 else math.nan})
     z = sorted({round(v, 6) for m in (*reference, *other) for v in m.profile["z_d"]})
     profiles: dict[str, Any] = {"z_d": z}

@@ -173,7 +173,12 @@ def comparison_figure(cmp: dict[str, Any], path: Path, ref_name: str, other_name
 
 def markdown(cmp: dict[str, Any], ref_name: str, other_name: str, heading: str,
              figure: str | None = None) -> str:
+    n_ref, n_oth = len(cmp["runs"]["reference"]), len(cmp["runs"]["drumrheo"])
+    unit = (f"{other_name}'s run-to-run sd" if n_ref < 2
+            else f"{ref_name}'s run-to-run sd" if n_oth < 2
+            else "the run-to-run sd pooled over both sides")
     parts = [f"## {heading}", "", scalars_table(cmp, ref_name, other_name), "",
+             f"Difference: {ref_name} − {other_name}; difference / sd in units of {unit}.", "",
              "### u_x(z) and ν(z) at x = 0 (cells of 1 d; drum frame)", "",
              profile_table(cmp, ref_name, other_name), "",
              "### Binned in I (valid cells, ν ≥ 0.1, weighted by grain-centre samples)", "",
