@@ -165,7 +165,7 @@ def campaign_cost(preset: str = "paper", *, steps: int = 200, speeds: list[float
         label = rpm_label(rpm)
         spinup_steps = round(spinup_turns * 60.0 / abs(rpm) / dt)
         cache = None if state_dir is None else (
-            state_dir / f"campaign-{preset}-{ident}-seed{seed}-{label}rpm-"
+            state_dir / f"campaign-{Path(preset).stem}-{ident}-seed{seed}-{label}rpm-"
                         f"spinup{spinup_turns:g}.state")
         t0 = time.perf_counter()
         run = _spun_up(snapshot, config, rpm, spinup_steps, cache)
@@ -210,7 +210,8 @@ def campaign_cost(preset: str = "paper", *, steps: int = 200, speeds: list[float
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--preset", default="paper")
+    parser.add_argument("--preset", default="paper",
+                        help="a shipped preset or a TOML configuration file (default: paper)")
     parser.add_argument("--steps", type=int, default=200, help="timed steps per speed")
     parser.add_argument("--speeds", help="comma-separated rpm (default: the preset's)")
     parser.add_argument("--spinup-turns", type=float, default=0.2)

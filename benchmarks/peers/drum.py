@@ -64,9 +64,12 @@ class Drum:
         return self.density * math.pi * e_d2 / 4.0
 
 
-def drumrheo_config(n: int, rpm: float, reference: Path | None = None) -> tuple[dict[str, Any],
-                                                                               str]:
-    """drumrheo's config of the ``n``-disk drum at ``rpm`` and where its settings come from."""
+def drumrheo_config(n: int, rpm: float, reference: Path | None = None,
+                    base: str | Path = "paper") -> tuple[dict[str, Any], str]:
+    """drumrheo's config of the ``n``-disk drum at ``rpm`` and where its settings come from.
+
+    ``base`` (a preset name or a TOML file) replaces the paper preset for any ``n`` but the
+    reference's: e.g. the paper drum with another solver setting."""
     if n == REFERENCE_N:
         from drumrheo.validation import DEFAULT_REFERENCE, reference_config
 
@@ -78,9 +81,10 @@ def drumrheo_config(n: int, rpm: float, reference: Path | None = None) -> tuple[
             config = load_config(config, drum={"rpm": [rpm]}, solver={"threads": 1})
             return config, f"the LMGC90 reference's settings ({ref})"
     radius = 0.225 * math.sqrt(n / PAPER_N)
-    config = load_config("paper", grains={"n": n}, drum={"radius": radius, "rpm": [rpm]},
+    config = load_config(base, grains={"n": n}, drum={"radius": radius, "rpm": [rpm]},
                          solver={"threads": 1})
-    return config, "the paper preset" + ("" if n == PAPER_N else f", R scaled to {radius:.5f} m")
+    where = "the paper preset" if base == "paper" else f"the paper drum of {base}"
+    return config, where + ("" if n == PAPER_N else f", R scaled to {radius:.5f} m")
 
 
 def drum_of(config: dict[str, Any]) -> Drum:

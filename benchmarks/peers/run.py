@@ -1,7 +1,8 @@
 """The same drum in pymunk, LAMMPS and drumrheo, side by side (issue 11, item 3).
 
     python benchmarks/peers/run.py --n 1000 [--sim-seconds 0.3] [--spinup 3] [--repeats 3]
-        [--only drumrheo,pymunk,lammps] [--pymunk-iterations 20] [--state FILE] [--json FILE]
+        [--only drumrheo,pymunk,lammps] [--pymunk-iterations 20] [--state FILE]
+        [--config PRESET|TOML] [--json FILE]
 
 Needs the ``bench`` extra (pymunk, lammps[mpi]); LAMMPS' library needs the venv's lib directory
 on LD_LIBRARY_PATH, which this script adds and restarts itself with when it is missing.
@@ -87,12 +88,12 @@ def machine() -> dict[str, Any]:
 
 def peers(n: int, *, sim_seconds: float, spinup: float, repeats: int, frame_every: float,
           only: tuple[str, ...], pymunk_iterations: int, rpm: float = 6.0,
-          state: Path | None = None,
+          state: Path | None = None, config_source: str | Path = "paper",
           say: Any = None) -> dict[str, Any]:
     from drumrheo.sim.engine import Simulation
 
     say = _say if say is None else say
-    config, source = drumrheo_config(n, rpm)
+    config, source = drumrheo_config(n, rpm, base=config_source)
     drum = drum_of(config)
     start = machine()
     say(f"{start['cpu']}, load {start['load_1min']:.2f}; drum: {n} disks, R {drum.radius:.5f} m,"
@@ -208,6 +209,9 @@ def main() -> None:
     parser.add_argument("--pymunk-iterations", type=int, default=20)
     parser.add_argument("--state", type=Path,
                         help="start every peer from this drumrheo state (Simulation.save bytes)")
+    parser.add_argument("--config", default="paper",
+                        help="drumrheo's preset or TOML file for any --n but 1000 (the LMGC90 "
+                             "reference's settings); default: paper")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     only = tuple(s.strip().lower() for s in args.only.split(","))
@@ -218,7 +222,8 @@ def main() -> None:
         _ensure_lammps_libs()
     result = peers(args.n, sim_seconds=args.sim_seconds, spinup=args.spinup,
                    repeats=args.repeats, frame_every=args.frame_every, only=only,
-                   pymunk_iterations=args.pymunk_iterations, state=args.state)
+                   pymunk_iterations=args.pymunk_iterations, state=args.state,
+                   config_source=args.config)
     if args.json is not None:
         args.json.write_text(json.dumps(result, indent=1) + "\n")
 
