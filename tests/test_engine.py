@@ -105,6 +105,36 @@ def test_save_restore_continues_bit_identically() -> None:
         assert np.array_equal(a[key], b[key]), key
 
 
+def test_restore_with_a_config_steps_with_that_configs_solver() -> None:
+    # The state keeps the solver it was made with (quick: Chebyshev, a check every 10 sweeps);
+    # restored with a config, that config's solver applies from the next step: plain NLGS
+    # checks, and so stops, only on multiples of its check_every.
+    sim = Simulation("quick", seed=5, **SMALL)
+    sim.settle()
+    sim.set_rpm(24.0)
+    sim.advance(100)
+    state = sim.save()
+    plain = load_config("quick", grains=SMALL["grains"], drum=SMALL["drum"],
+                        solver={"dt": 1.0e-3, "chebyshev_rho": 0.0, "check_every": 7,
+                                "max_checks": 5000})
+    copy = Simulation.restore(state, plain)
+    kept, switched = [], []
+    for _ in range(30):
+        sim.advance(1)
+        copy.advance(1)
+        kept.append(int(sim.stats["sweeps"]))
+        switched.append(int(copy.stats["sweeps"]))
+    assert all(s > 0 and s % 7 == 0 for s in switched), switched
+    assert any(s % 7 for s in kept), kept
+
+
+def test_restore_refuses_a_config_of_another_number_of_disks() -> None:
+    sim = Simulation("quick", seed=5, **SMALL)
+    other = load_config("quick", grains={"n": 81}, drum=SMALL["drum"], solver=SMALL["solver"])
+    with pytest.raises(ConfigError, match=r"grains\.n = 81: allowed 80"):
+        Simulation.restore(sim.save(), other)
+
+
 def test_different_seeds_give_different_packings() -> None:
     a = Simulation("quick", seed=1, **SMALL).positions
     b = Simulation("quick", seed=2, **SMALL).positions
