@@ -324,7 +324,9 @@ def _stop_a_stepping_simulate(tmp_path: Path, sig: int) -> tuple[int, str, dict[
     import threading
 
     config = tiny_config()
-    config["drum"]["rpm"] = [1.0]  # one slow turn: 66 000 steps, several seconds of engine
+    # one slow turn: 264 000 steps, about 9 s of engine on a fast core (at 1 rpm the run could
+    # end within the 2 s the signal takes to reach it through the cluster)
+    config["drum"]["rpm"] = [0.25]
     config["protocol"]["runs"] = 1
     toml = tmp_path / "slow.toml"
     toml.write_text(config_to_toml(config))
@@ -386,8 +388,9 @@ def test_sigterm_stops_like_ctrl_c(tmp_path: Path) -> None:
 
 def _assert_stopped_cleanly_and_resumes(config: dict[str, Any], out: Path) -> None:
     assert not list(out.rglob("*.tmp"))
-    assert not manifest_path(out, 1, 0).exists()
-    assert checkpoint_path(out, 1, 0).exists()
+    rpm = config["drum"]["rpm"][0]
+    assert not manifest_path(out, rpm, 0).exists()
+    assert checkpoint_path(out, rpm, 0).exists()
     summary = simulate(config, out, workers=1, progress=False)
     assert summary.ok, summary.describe()
     manifest = summary.results[0].manifest
