@@ -4,8 +4,7 @@
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 
-use drumrheo_engine::{ContactRecords, EngineParams, GrainRecords, World};
-use drumrheo_run::config::engine_params;
+use drumrheo_engine::{ContactRecords, GrainRecords, World};
 use drumrheo_run::packing::{build_world, settle};
 use drumrheo_run::{state_file, DrumConfig};
 
@@ -34,34 +33,15 @@ impl PyWorld {
         })
     }
 
-    /// The saved state; with a config, that config's contact law and solver from here on (the
-    /// state file keeps the settings it was made with, which a benchmark timing another solver
-    /// from the same flow must not inherit).
+    /// The saved state; with a config, that config's contact law and solver from here on
+    /// (`state_file::restore_under`).
     #[staticmethod]
     fn restore(data: &[u8], config_json: Option<&str>) -> Result<Self> {
-        let mut world = state_file::restore(data)?;
-        let config = match config_json {
-            Some(j) => Some(DrumConfig::from_json(j)?),
-            None => None,
+        let config = config_json.map(DrumConfig::from_json).transpose()?;
+        let world = match &config {
+            Some(c) => state_file::restore_under(data, c)?,
+            None => state_file::restore(data)?,
         };
-        if let Some(c) = &config {
-            c.validate()?;
-            let held = world.grains.len();
-            if c.n_grains() as usize != held {
-                return Err(drumrheo_run::Error::bad_field(
-                    "grains.n",
-                    c.n_grains(),
-                    &format!("{held}, the number of disks the state holds"),
-                )
-                .into());
-            }
-            let threads = c.solver.threads;
-            world.params = EngineParams {
-                threads: world.params.threads,
-                ..engine_params(c)
-            };
-            world.set_threads(threads);
-        }
         Ok(Self {
             world,
             config,

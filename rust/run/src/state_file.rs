@@ -17,7 +17,9 @@ use serde::{Deserialize, Serialize};
 
 const MAGIC: &[u8; 16] = b"DRUMRHEO-STATE-1";
 
+use crate::config::engine_params;
 use crate::error::{Error, Result};
+use crate::DrumConfig;
 
 /// A damaged snapshot: `Error::State`, displayed as `state file: <why>`.
 fn damaged(why: impl Into<String>) -> Error {
@@ -51,6 +53,23 @@ pub fn save(world: &World) -> Vec<u8> {
 
 pub fn restore(bytes: &[u8]) -> Result<World> {
     decode(bytes).map(World::from_snapshot)
+}
+
+/// The saved state continued under `config`'s contact law and solver: the file keeps the
+/// settings it was made with, which a benchmark timing another solver from the same flow must
+/// not inherit. A config of another number of disks is refused.
+pub fn restore_under(bytes: &[u8], config: &DrumConfig) -> Result<World> {
+    let mut state = decode(bytes)?;
+    let held = state.grains.len();
+    if config.n_grains() as usize != held {
+        return Err(Error::bad_field(
+            "grains.n",
+            config.n_grains(),
+            &format!("{held}, the number of disks the state holds"),
+        ));
+    }
+    state.params = engine_params(config);
+    Ok(World::from_snapshot(state))
 }
 
 fn encode(state: Snapshot) -> Vec<u8> {
