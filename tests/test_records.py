@@ -247,8 +247,10 @@ def test_progress_stop_keeps_checkpoint_and_resumes_identically(
     def stop_mid_recording(report: dict[str, Any]) -> str | None:
         return "stop" if report["frames"] >= 8 else None
 
+    # A report after every step: on a fast machine a few-second run would otherwise end
+    # between two reports, before the callback ever sees frame 8.
     part = run_one(config, tmp_path, RPM, 0, seed=seed, contacts=True,
-                   progress=stop_mid_recording)
+                   progress=stop_mid_recording, progress_s=0.0)
     assert part["complete"] is False and part["interrupted"] is True
     assert part["phase"] == "recording" and part["frames"] >= 8
     assert not manifest_path(tmp_path, RPM, 0).exists()

@@ -43,7 +43,7 @@ def progress(report):
     print(json.dumps(report), flush=True)
 
 try:
-    run_one(config, out, 24.0, 0, seed=seed, progress=progress)
+    run_one(config, out, 24.0, 0, seed=seed, progress=progress, progress_s=0.0)
 except KeyboardInterrupt:
     print(json.dumps({"interrupted": True}), flush=True)
     sys.exit(130)

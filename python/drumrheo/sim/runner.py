@@ -135,6 +135,7 @@ def run_one(
     contacts: bool = False,
     overwrite: bool = False,
     progress: ProgressFn | None = None,
+    progress_s: float = 0.25,
 ) -> dict[str, Any]:
     """Run one (rpm, run) of the protocol into the dataset ``out``; return its manifest.
 
@@ -143,7 +144,8 @@ def run_one(
     checkpoint must be of the same config, seed and ``contacts`` setting; ``threads`` may
     differ, results do not depend on it). ``seed`` is the run's own seed
     (`drumrheo.config.run_seed` of the campaign's base seed). ``progress(report)`` is called a
-    few times a second with ``rpm, run, phase, step, total_steps, frames, n_frames``; returning
+    every ``progress_s`` seconds of wall time (0: after every step; at most 1) with ``rpm, run,
+    phase, step, total_steps, frames, n_frames``; returning
     ``"stop"`` stops the run cleanly: partial files removed, checkpoint kept, and a dict with
     ``"complete": False, "interrupted": True`` returned instead of a manifest. Ctrl-C does the same
     and raises KeyboardInterrupt.
@@ -188,6 +190,7 @@ def run_one(
                 json.dumps(dict(config)), rpm, run, seed, label=name,
                 **{k: str(p) for k, p in paths.items()},
                 threads=int(threads), contacts=bool(contacts), progress=progress,
+                progress_s=float(progress_s),
             )
         )
     except DatasetError as err:  # a write failed: say which errno, and what to do if ENOSPC
