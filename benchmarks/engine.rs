@@ -262,9 +262,10 @@ fn main() {
         );
         let steps = match value("--steps", 0.0) {
             n if n > 0.0 => n as u64,
-            _ => (seconds / config.solver.dt).round() as u64,
+            _ => (seconds / w.params.dt).round() as u64,
         };
-        let seconds = steps as f64 * config.solver.dt;
+        // The world's own settings: a --state keeps those it was saved with.
+        let seconds = steps as f64 * w.params.dt;
         let (mut sweeps, mut active, mut updates, mut unconverged) = (0u64, 0u64, 0f64, 0u64);
         let mut overlaps: Vec<f64> = Vec::new();
         let mut end_overlaps: Vec<f64> = Vec::new();
@@ -338,10 +339,12 @@ fn main() {
             "== {mode}: {} grains, {} rpm, dt = {} s, tol = {}, check every {}, \
                   <= {} sweeps, {} steps measured from {}, {:?}, {} threads, {} domains",
             w.grains.len(),
-            config.drum.rpm[0],
-            config.solver.dt,
-            config.solver.tol,
-            config.solver.check_every,
+            w.drum
+                .map_or(0.0, |d| (d.omega * 30e3 / std::f64::consts::PI).round()
+                    / 1e3),
+            w.params.dt,
+            w.params.tol,
+            w.params.check_every,
             w.params.check_every * w.params.max_checks,
             steps,
             text("--state").map_or(format!("{spinup} s of rotation"), str::to_string),
