@@ -10,8 +10,11 @@ value]``) are simulated into ``OUT/<name>`` (complete runs are reused on a rerun
 analysed alone, exactly as `drumrheo validate` analyses each side, and every variant is set
 against the base with the same comparison: the scalars (surface angle, flowing layer, creep
 length, overlaps, sweeps, fits), u_x(z) and ν(z) at x = 0 and the curves binned in I, each
-difference in units of the variant's run-to-run standard deviation. ``OUT/numerics.md`` holds
-the tables, ``OUT/numerics.json`` every number, ``OUT/numerics-<name>.png`` the overlays.
+difference in units of the run-to-run standard deviation pooled over both sides. A base that
+already holds complete runs of the same config and seeds (another campaign's, copied or
+hard-linked into ``OUT/base`` with a config.toml of this speed) is reused as it is.
+``OUT/numerics.md`` holds the tables, ``OUT/numerics.json`` every number,
+``OUT/numerics-<name>.png`` the overlays.
 """
 
 from __future__ import annotations
