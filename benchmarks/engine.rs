@@ -336,12 +336,11 @@ fn main() {
         let ns_update = solve * 1e9 / updates.max(1.0);
         let sweeps_step = sweeps as f64 / steps as f64;
         println!(
-            "== {mode}: {} grains, {} rpm, dt = {} s, tol = {}, check every {}, \
+            "== {mode}: {} grains, {:.3} rpm, dt = {} s, tol = {}, check every {}, \
                   <= {} sweeps, {} steps measured from {}, {:?}, {} threads, {} domains",
             w.grains.len(),
             w.drum
-                .map_or(0.0, |d| (d.omega * 30e3 / std::f64::consts::PI).round()
-                    / 1e3),
+                .map_or(0.0, |d| d.omega * 30.0 / std::f64::consts::PI),
             w.params.dt,
             w.params.tol,
             w.params.check_every,
