@@ -15,6 +15,12 @@ already holds complete runs of the same config and seeds (another campaign's, co
 hard-linked into ``OUT/base`` with a config.toml of this speed) is reused as it is.
 ``OUT/numerics.md`` holds the tables, ``OUT/numerics.json`` every number,
 ``OUT/numerics-<name>.png`` the overlays.
+
+``--variant-runs N`` gives the variants fewer runs than the base (the first N seeds of the base's)
+when a variant costs many times the base; the difference is then read against the base's scatter
+alone. ``--only NAME`` simulates that one campaign and stops, so that the base and a variant can run
+side by side in two processes (one worker each); a last call without ``--only`` reuses both and
+writes the comparison.
 """
 
 from __future__ import annotations
@@ -68,14 +74,26 @@ def main(argv: list[str] | None = None) -> int:
                    help="section.key=value[,section.key=value] (repeatable)")
     p.add_argument("--out", type=Path, default=Path("drumrheo-numerics"))
     p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--variant-runs", type=int, default=None,
+                   help="runs per variant (default: --runs), the first of the base's seeds")
+    p.add_argument("--only", default=None,
+                   help="simulate only this campaign (base or a variant's name) and stop")
     args = p.parse_args(argv)
     try:
         variants = [parse_variant(v) for v in args.variant]
         base = load_config(args.preset, drum={"rpm": [args.rpm]},
                            protocol={"runs": args.runs})
+        variant_runs = args.runs if args.variant_runs is None else args.variant_runs
+        if not 1 <= variant_runs <= args.runs:
+            raise ConfigError(f"--variant-runs must be in 1..{args.runs} (--runs), "
+                              f"got {variant_runs}")
         configs = {"base": base}
         for v in variants:
-            configs[variant_name(v)] = load_config(copy.deepcopy(base), **v)
+            overrides = copy.deepcopy(v)
+            overrides.setdefault("protocol", {}).setdefault("runs", variant_runs)
+            configs[variant_name(v)] = load_config(copy.deepcopy(base), **overrides)
+        if args.only is not None and args.only not in configs:
+            raise ConfigError(f"--only must be one of {', '.join(configs)}, got {args.only!r}")
     except ConfigError as err:
         print(f"numerics: {err}", file=sys.stderr)
         return 2
@@ -86,18 +104,26 @@ def main(argv: list[str] | None = None) -> int:
     measured: dict[str, Any] = {}
     cost: dict[str, float] = {}
     for name, config in configs.items():
+        if args.only is not None and name != args.only:
+            continue
         t0 = time.perf_counter()
         summary = simulate(config, args.out / name, workers=args.workers)
         cost[name] = time.perf_counter() - t0
         if not summary.ok:
             say(f"{name}: {len(summary.failed)} run(s) failed: {summary.failed[0].error}")
             return 1
+        if args.only is not None:
+            say(f"{name}: simulated in {cost[name]:.0f} s; rerun without --only to compare")
+            return 0
         ds = open_dataset(args.out / name)
         measured[name] = analyse_each_run(ds, args.rpm, args.out / "analysis" / name, name, say)
     result: dict[str, Any] = {"preset": args.preset, "rpm": args.rpm, "runs": args.runs,
+                              "variant_runs": variant_runs,
                               "configs": configs, "simulate_s": cost, "variants": {}}
+    runs_said = (f"{args.runs} run(s) each" if variant_runs == args.runs
+                 else f"{args.runs} base run(s), {variant_runs} per variant")
     sections = [f"# Numerics independence: {args.preset} preset, {args.rpm:g} rpm, "
-                f"{args.runs} run(s) each", ""]
+                f"{runs_said}", ""]
     for name in configs:
         if name == "base":
             continue
