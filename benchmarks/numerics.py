@@ -21,24 +21,38 @@ when a variant costs many times the base; the difference is then read against th
 alone. ``--only NAME`` simulates that one campaign and stops, so that the base and a variant can run
 side by side in two processes (one worker each); a last call without ``--only`` reuses both and
 writes the comparison.
+
+``--branch-turns T`` starts every variant run from its base run's state T turns before the end
+of the transient (the base runs stop there once, keep that checkpoint in ``OUT/branch-points``
+and go on to the end, bit for bit as uninterrupted): the variant solves the last T turns of the
+transient and the recorded turn under its own settings (`drumrheo.sim.runner.run_one`'s
+``branch_from``; only ``[solver]`` may differ, not ``dt``). For a tight tolerance, whose first
+avalanche costs hours on the paper drum, this measures the steady flow under the tight setting
+after T turns to adapt; the manifests' ``branched_from`` say where each run started.
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import functools
 import json
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
-from drumrheo.config import load_config
+from drumrheo.config import load_config, run_seed, steps_per_frame
 from drumrheo.data.dataset import open_dataset
+from drumrheo.data.manifest import read_manifest
+from drumrheo.data.paths import checkpoint_path, manifest_path
 from drumrheo.errors import ConfigError
 from drumrheo.report.comparison import compare
 from drumrheo.report.comparison_view import comparison_figure, markdown
 from drumrheo.sim.ensemble import simulate
+from drumrheo.sim.runner import branch_point, branched_runs, prepare_output
 from drumrheo.validation import analyse_each_run
 
 
@@ -64,6 +78,43 @@ def variant_name(overrides: dict[str, dict[str, Any]]) -> str:
                     for section in overrides.values() for k, v in section.items())
 
 
+def branch_points(base: dict[str, Any], out: Path, rpm: float, turns: float, points: Path,
+                  workers: int | None, say: Any) -> None:
+    """The base runs' states ``turns`` before the end of their transients, where the variants
+    start, made once (each base run resumes from it afterwards)."""
+    transient = float(base["protocol"]["transient_turns"])
+    if not 0 < turns <= transient:
+        raise ConfigError(f"--branch-turns must be in (0, {transient:g}] (the transient's "
+                          f"turns), got {turns:g}")
+    branch_steps = round(turns * int(base["protocol"]["n_frames"]) * steps_per_frame(base, rpm))
+    wanted = []
+    for run in range(int(base["protocol"]["runs"])):
+        if checkpoint_path(points, rpm, run).exists():
+            continue
+        if _complete(out, rpm, run):
+            raise ConfigError(f"base run {run} is complete but has no branch point in {points}: "
+                              "remove it from the base or drop --branch-turns")
+        wanted.append(run)
+    if not wanted:
+        return
+    prepare_output(out, base)
+    seeds = [run_seed(int(base["protocol"]["seed"]), rpm, run) for run in wanted]
+    targets = [checkpoint_path(points, rpm, run) for run in wanted]
+    parallel = min(len(wanted), workers or 2)
+    with ProcessPoolExecutor(max_workers=parallel) if parallel > 1 else nullcontext() as pool:
+        mapper = pool.map if pool is not None else map
+        steps = mapper(functools.partial(branch_point, base, out, rpm,
+                                         steps_before_recording=branch_steps),
+                       wanted, seeds, targets)
+        for run, step in zip(wanted, steps, strict=True):
+            say(f"base run {run}: branch point at step {step}")
+
+
+def _complete(out: Path, rpm: float, run: int) -> bool:
+    manifest = read_manifest(manifest_path(out, rpm, run))
+    return manifest is not None and manifest.get("complete") is True
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--preset", default="quick",
@@ -78,6 +129,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="runs per variant (default: --runs), the first of the base's seeds")
     p.add_argument("--only", default=None,
                    help="simulate only this campaign (base or a variant's name) and stop")
+    p.add_argument("--branch-turns", type=float, default=None,
+                   help="start the variants from the base's state this many turns before the "
+                        "end of the transient")
     args = p.parse_args(argv)
     try:
         variants = [parse_variant(v) for v in args.variant]
@@ -103,11 +157,23 @@ def main(argv: list[str] | None = None) -> int:
 
     measured: dict[str, Any] = {}
     cost: dict[str, float] = {}
+    points = args.out / "branch-points"
+    if args.branch_turns is not None and args.only in (None, "base"):
+        t0 = time.perf_counter()
+        try:
+            branch_points(base, args.out / "base", args.rpm, args.branch_turns, points,
+                          args.workers, say)
+        except ConfigError as err:
+            say(str(err))
+            return 2
+        cost["base to the branch points"] = time.perf_counter() - t0
     for name, config in configs.items():
         if args.only is not None and name != args.only:
             continue
         t0 = time.perf_counter()
-        summary = simulate(config, args.out / name, workers=args.workers)
+        run_fn = (branched_runs(points) if args.branch_turns is not None and name != "base"
+                  else None)
+        summary = simulate(config, args.out / name, workers=args.workers, run_fn=run_fn)
         cost[name] = time.perf_counter() - t0
         if not summary.ok:
             say(f"{name}: {len(summary.failed)} run(s) failed: {summary.failed[0].error}")
@@ -118,10 +184,13 @@ def main(argv: list[str] | None = None) -> int:
         ds = open_dataset(args.out / name)
         measured[name] = analyse_each_run(ds, args.rpm, args.out / "analysis" / name, name, say)
     result: dict[str, Any] = {"preset": args.preset, "rpm": args.rpm, "runs": args.runs,
-                              "variant_runs": variant_runs,
+                              "variant_runs": variant_runs, "branch_turns": args.branch_turns,
                               "configs": configs, "simulate_s": cost, "variants": {}}
     runs_said = (f"{args.runs} run(s) each" if variant_runs == args.runs
                  else f"{args.runs} base run(s), {variant_runs} per variant")
+    if args.branch_turns is not None:
+        runs_said += (f"; the variants start from the base's state {args.branch_turns:g} turn "
+                      "before the end of the transient")
     sections = [f"# Numerics independence: {args.preset} preset, {args.rpm:g} rpm, "
                 f"{runs_said}", ""]
     for name in configs:

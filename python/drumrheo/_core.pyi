@@ -92,6 +92,7 @@ def run_protocol(
     contacts: bool = False,
     progress: Callable[[dict[str, Any]], Any] | None = None,
     progress_s: float = 0.25,
+    branch_from: str | os.PathLike[str] | None = None,
 ) -> dict[str, Any]: ...
 def checkpoint_progress(path: str | os.PathLike[str]) -> dict[str, Any]: ...
 

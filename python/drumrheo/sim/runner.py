@@ -17,19 +17,22 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import functools
 import json
 import os
+import shutil
 import time
 import uuid
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
-from drumrheo.config import config_to_toml, load_config
+from drumrheo.config import config_to_toml, load_config, steps_per_frame
 from drumrheo.data.manifest import read_manifest, write_atomic
 from drumrheo.data.paths import (
     CONFIG_LOCK_NAME,
     DATASET_DIRS,
+    checkpoint_path,
     config_path,
     manifest_path,
     rpm_label,
@@ -136,6 +139,7 @@ def run_one(
     overwrite: bool = False,
     progress: ProgressFn | None = None,
     progress_s: float = 0.25,
+    branch_from: str | Path | None = None,
 ) -> dict[str, Any]:
     """Run one (rpm, run) of the protocol into the dataset ``out``; return its manifest.
 
@@ -149,6 +153,12 @@ def run_one(
     ``"stop"`` stops the run cleanly: partial files removed, checkpoint kept, and a dict with
     ``"complete": False, "interrupted": True`` returned instead of a manifest. Ctrl-C does the same
     and raises KeyboardInterrupt.
+
+    ``branch_from``: a checkpoint of another run taken in its transient (the same drum, grains,
+    contact law, protocol, speed and seed; only ``[solver]`` may differ, not ``dt``), which a run
+    without a checkpoint of its own starts from: the run continues that flow under its own solver
+    settings, and its manifest's ``branched_from`` names the source, its step and its solver
+    (`branched_runs` makes a campaign of such runs).
 
     Errors: ConfigError (bad config or speed), SimulationError (the engine stopped),
     DatasetError (unwritable output, foreign or damaged checkpoint, another campaign's run);
@@ -191,6 +201,7 @@ def run_one(
                 **{k: str(p) for k, p in paths.items()},
                 threads=int(threads), contacts=bool(contacts), progress=progress,
                 progress_s=float(progress_s),
+                branch_from=None if branch_from is None else str(branch_from),
             )
         )
     except DatasetError as err:  # a write failed: say which errno, and what to do if ENOSPC
@@ -221,6 +232,7 @@ def run_one(
         "solver": result["solver"],
         "files": result["files"],
         "timings": timings,
+        **({"branched_from": result["branched_from"]} if result.get("branched_from") else {}),
         "finished_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "config": dict(config),
         "complete": True,
@@ -236,3 +248,51 @@ def run_one(
     with contextlib.suppress(FileNotFoundError):
         ckpt.unlink()
     return manifest
+
+
+def branch_point(
+    config: Mapping[str, Any],
+    out: Path,
+    rpm: float,
+    run: int,
+    seed: int,
+    to: Path,
+    *,
+    steps_before_recording: int,
+) -> int:
+    """Runs (rpm, run) of ``out`` until ``steps_before_recording`` steps before its recording
+    starts, stops it there (its checkpoint kept: a later `run_one` finishes it as if
+    uninterrupted) and copies that checkpoint to ``to``, atomically: where runs branch from
+    (`branched_runs`). Returns the step it stopped at."""
+    recording = int(config["protocol"]["n_frames"]) * steps_per_frame(config, rpm)
+
+    def stop(report: dict[str, Any]) -> str | None:
+        at = int(report["total_steps"]) - recording - steps_before_recording
+        return "stop" if report["phase"] == "transient" and int(report["step"]) >= at else None
+
+    result = run_one(config, out, rpm, run, seed=seed, progress=stop, progress_s=0.0)
+    if result.get("phase") != "transient":
+        raise DatasetError(f"{run_label(rpm, run)} of {out} did not stop in its transient (it is "
+                           f"{'complete' if result.get('complete') else result.get('phase')}): "
+                           "a branch point is taken before the recording")
+    to = Path(to)
+    to.parent.mkdir(parents=True, exist_ok=True)
+    tmp = to.with_name(f"{to.name}.{uuid.uuid4().hex[:8]}.tmp")
+    shutil.copyfile(run_paths(out, rpm, run)["checkpoint"], tmp)
+    tmp.replace(to)
+    return int(result["step"])
+
+
+def branched_runs(sources: str | Path) -> Callable[..., dict[str, Any]]:
+    """A ``run_fn`` for `drumrheo.sim.ensemble.simulate`: each run starts from the checkpoint
+    of the same (rpm, run) under the dataset root ``sources``
+    (`drumrheo.data.paths.checkpoint_path`), as `run_one`'s ``branch_from`` does. Picklable, so
+    it runs on any Dask worker."""
+    return functools.partial(_run_branched, sources=str(sources))
+
+
+def _run_branched(
+    config: Mapping[str, Any], out: Path, rpm: float, run: int, *, sources: str, **kwargs: Any
+) -> dict[str, Any]:
+    return run_one(config, out, rpm, run,
+                   branch_from=checkpoint_path(sources, rpm, run), **kwargs)

@@ -18,7 +18,8 @@ use crate::Result;
 /// same time (at least every second) and raises KeyboardInterrupt after a clean stop.
 #[pyfunction]
 #[pyo3(signature = (config_json, rpm, run, seed, *, label, grains_dir, contacts_dir, stats_dir,
-                    checkpoint, threads=1, contacts=false, progress=None, progress_s=0.25))]
+                    checkpoint, threads=1, contacts=false, progress=None, progress_s=0.25,
+                    branch_from=None))]
 #[allow(clippy::too_many_arguments)]
 fn run_protocol<'py>(
     py: Python<'py>,
@@ -35,6 +36,7 @@ fn run_protocol<'py>(
     contacts: bool,
     progress: Option<Py<PyAny>>,
     progress_s: f64,
+    branch_from: Option<PathBuf>,
 ) -> Result<Bound<'py, PyAny>> {
     let config = DrumConfig::from_json(config_json)?;
     if !(1..=256).contains(&threads) {
@@ -60,6 +62,7 @@ fn run_protocol<'py>(
         threads,
         contacts,
         progress_interval: std::time::Duration::from_secs_f64(interval),
+        branch_from,
     };
     // What stopped the run, if Python did: a KeyboardInterrupt or the callback's own exception.
     let mut raised: Option<PyErr> = None;

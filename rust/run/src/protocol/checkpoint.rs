@@ -41,6 +41,27 @@ impl Identity {
     }
 }
 
+impl Identity {
+    /// Whether the stored identity is of the run `wanted` describes but for the `[solver]`
+    /// section: what a branch (`RunSpec::branch_from`) may change.
+    pub(super) fn same_run_but_solver(&self, wanted: &Identity) -> bool {
+        let without_solver = |config: &serde_json::Value| {
+            let mut config = campaign_identity(config);
+            if let Some(table) = config.as_object_mut() {
+                table.remove("solver");
+            }
+            config
+        };
+        Identity {
+            config: without_solver(&self.config),
+            ..self.clone()
+        } == Identity {
+            config: without_solver(&wanted.config),
+            ..wanted.clone()
+        }
+    }
+}
+
 pub(super) fn identity(spec: &RunSpec) -> Identity {
     Identity {
         config: spec.config.campaign_identity(),
@@ -70,13 +91,29 @@ pub(super) fn encode_checkpoint(pos: &Position, world: Option<&World>) -> Vec<u8
 /// The position and engine state in a checkpoint file's `bytes`; a damaged file is refused,
 /// naming `path`.
 pub(super) fn decode_checkpoint(bytes: &[u8], path: &Path) -> Result<(Position, Option<World>)> {
-    decode(bytes).map_err(|message| Error::Checkpoint {
+    decode(bytes, None).map_err(|message| Error::Checkpoint {
         path: path.to_path_buf(),
         message,
     })
 }
 
-fn decode(bytes: &[u8]) -> std::result::Result<(Position, Option<World>), String> {
+/// [`decode_checkpoint`] with the engine state continued under `config`'s contact law and
+/// solver (`state_file::restore_under`): the start of a branch.
+pub(super) fn decode_checkpoint_under(
+    bytes: &[u8],
+    path: &Path,
+    config: &DrumConfig,
+) -> Result<(Position, Option<World>)> {
+    decode(bytes, Some(config)).map_err(|message| Error::Checkpoint {
+        path: path.to_path_buf(),
+        message,
+    })
+}
+
+fn decode(
+    bytes: &[u8],
+    under: Option<&DrumConfig>,
+) -> std::result::Result<(Position, Option<World>), String> {
     let head = CHECKPOINT_MAGIC.len();
     if bytes.len() < head + 24 {
         return Err("not a drumrheo checkpoint (bad magic)".into());
@@ -103,10 +140,12 @@ fn decode(bytes: &[u8]) -> std::result::Result<(Position, Option<World>), String
     if at + 8 + state_len != body.len() {
         return Err("trailing bytes".into());
     }
-    let world = if state.is_empty() {
-        None
-    } else {
-        Some(state_file::restore(state).map_err(|e| e.to_string())?)
+    let world = match (state.is_empty(), under) {
+        (true, _) => None,
+        (false, None) => Some(state_file::restore(state).map_err(|e| e.to_string())?),
+        (false, Some(config)) => {
+            Some(state_file::restore_under(state, config).map_err(|e| e.to_string())?)
+        }
     };
     Ok((pos, world))
 }

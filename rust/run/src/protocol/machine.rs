@@ -2,15 +2,17 @@
 //! writing frames and stats rows, closing parts and checkpointing; [`run`] starts or resumes it.
 
 use std::fs;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use super::checkpoint::{decode_checkpoint, encode_checkpoint, identity};
+use super::checkpoint::{
+    decode_checkpoint, decode_checkpoint_under, encode_checkpoint, identity, Identity,
+};
 use super::cleanup::clean_run_files;
 use super::plan::{run_metadata, Phase, Plan, RunSpec};
 use super::position::{Position, RowAcc};
 use super::summary::{
-    summary, PhaseTotals, RunOutcome, RunSummary, SettleSummary, TableTotals, Timings,
+    summary, BranchPoint, PhaseTotals, RunOutcome, RunSummary, SettleSummary, TableTotals, Timings,
 };
 use crate::error::{Error, Result};
 use crate::packing::{build_world, SettleCriterion};
@@ -351,6 +353,56 @@ impl Runner<'_> {
     }
 }
 
+/// The position and world a run branched from `source` starts with: the source's transient
+/// state continued under this run's contact law and solver, stamped with this run's identity and
+/// file metadata (its records say what solved them). Refused, naming the source: a checkpoint
+/// outside the transient (the recording must be made by one solver), of another drum, protocol,
+/// speed, run or seed, or of another time step (the step counts of the plan would not match).
+fn branch(spec: &RunSpec, source: &Path, wanted: &Identity) -> Result<(Position, Option<World>)> {
+    let bytes = fs::read(source).map_err(|e| Error::io(source, e))?;
+    let (mut pos, world) = decode_checkpoint_under(&bytes, source, &spec.config)?;
+    let refuse = |message: String| Error::Checkpoint {
+        path: source.to_path_buf(),
+        message: format!("cannot branch from it: {message}"),
+    };
+    let world = match world {
+        Some(world) if pos.phase == Phase::Transient => world,
+        _ => {
+            return Err(refuse(format!(
+                "taken in phase {}, a branch starts from the transient",
+                pos.phase.as_str()
+            )))
+        }
+    };
+    if !pos.identity.same_run_but_solver(wanted) {
+        return Err(refuse(
+            "it belongs to another drum, grains, contact law, protocol, speed, run or seed \
+             (a branch may change [solver] only)"
+                .into(),
+        ));
+    }
+    let source_dt = pos.identity.config["solver"]["dt"].as_f64();
+    if source_dt != Some(spec.config.solver.dt) {
+        return Err(Error::bad_field(
+            "solver.dt",
+            spec.config.solver.dt,
+            &format!(
+                "{}, the time step of the checkpoint branched from ({})",
+                source_dt.map_or("unknown".into(), |dt| dt.to_string()),
+                source.display()
+            ),
+        ));
+    }
+    pos.branched_from = Some(BranchPoint {
+        checkpoint: source.display().to_string(),
+        step: world.step_count(),
+        solver: pos.identity.config["solver"].clone(),
+    });
+    pos.identity = wanted.clone();
+    pos.metadata = run_metadata(spec, &world)?;
+    Ok((pos, Some(world)))
+}
+
 /// Runs (or resumes from its checkpoint) one run of the protocol, writing its parts and
 /// checkpoint where `spec.paths` says. The caller writes the run manifest after a completed run
 /// and then removes the checkpoint. Every error is named after the run (`spec.label`).
@@ -378,7 +430,10 @@ fn start(spec: &RunSpec, mut on_progress: impl FnMut(&Progress) -> Control) -> R
             }
             Some((pos, world))
         }
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => match &spec.branch_from {
+            Some(source) => Some(branch(spec, source, &wanted)?),
+            None => None,
+        },
         Err(e) => return Err(Error::io(&ckpt_path, e)),
     };
     let (pos, world) = match resumed {
@@ -423,6 +478,7 @@ fn start(spec: &RunSpec, mut on_progress: impl FnMut(&Progress) -> Control) -> R
                 stats: TableTotals::default(),
                 timings: Timings::default(),
                 metadata: run_metadata(spec, &world)?,
+                branched_from: None,
             };
             (pos, world)
         }

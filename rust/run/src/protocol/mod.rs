@@ -46,8 +46,8 @@ pub use checkpoint::{checkpoint_progress, CheckpointProgress};
 pub use machine::{run, Control, Progress};
 pub use plan::{run_metadata, Phase, RunPaths, RunSpec};
 pub use summary::{
-    FilesSummary, PhaseTotals, RunOutcome, RunSummary, SettleSummary, SolverSummary, TableTotals,
-    Timings,
+    BranchPoint, FilesSummary, PhaseTotals, RunOutcome, RunSummary, SettleSummary, SolverSummary,
+    TableTotals, Timings,
 };
 
 /// Version of the dataset schema this engine writes (docs/dataset.md `schema_version`).

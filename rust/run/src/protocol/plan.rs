@@ -86,6 +86,12 @@ pub struct RunSpec {
     pub contacts: bool,
     /// Wall time between progress reports (a few hundred ms; tests use 0: every step).
     pub progress_interval: Duration,
+    /// A checkpoint of another run taken in its transient, started from when this run has no
+    /// checkpoint of its own: the same drum, grains, protocol, speed and seed, only `[solver]`
+    /// may differ (not `dt`), so the run continues that flow under its own solver settings
+    /// (machine::branch). How a numerics study tightens the tolerance without paying for the
+    /// costly first avalanche at the tight setting.
+    pub branch_from: Option<PathBuf>,
 }
 
 /// Numbers fixed by the spec (not part of the checkpoint: recomputed identically on resume).

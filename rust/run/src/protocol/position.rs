@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use super::checkpoint::Identity;
 use super::plan::Phase;
-use super::summary::{PhaseTotals, SettleSummary, TableTotals, Timings};
+use super::summary::{BranchPoint, PhaseTotals, SettleSummary, TableTotals, Timings};
 use crate::records::StatsRow;
 use drumrheo_engine::StepStats;
 
@@ -56,4 +56,8 @@ pub(super) struct Position {
     /// The files' `drumrheo` metadata, fixed when the run started so that a resumed run writes
     /// the same bytes as an uninterrupted one.
     pub(super) metadata: String,
+    /// Set when the run started from another run's checkpoint; checkpoints written before
+    /// branches existed have none.
+    #[serde(default)]
+    pub(super) branched_from: Option<BranchPoint>,
 }

@@ -78,6 +78,19 @@ pub struct RunSummary {
     pub timings: Timings,
     /// True when this call found the run already finished (checkpoint `done`) and did nothing.
     pub already_done: bool,
+    /// Where the run started from another run's checkpoint (`RunSpec::branch_from`), if it did.
+    pub branched_from: Option<BranchPoint>,
+}
+
+/// The checkpoint a branched run started from (`RunSpec::branch_from`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BranchPoint {
+    /// The source checkpoint's path, as given.
+    pub checkpoint: String,
+    /// The step it was taken at (settling included): the steps before it were the source's.
+    pub step: u64,
+    /// The source's solver settings; the branch's own are in its config.
+    pub solver: serde_json::Value,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -168,5 +181,6 @@ pub(super) fn summary(
         },
         timings: p.timings,
         already_done,
+        branched_from: p.branched_from.clone(),
     }
 }

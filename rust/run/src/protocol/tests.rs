@@ -45,6 +45,7 @@ fn small_spec(name: &str) -> RunSpec {
         threads: 1,
         contacts: true,
         progress_interval: Duration::ZERO,
+        branch_from: None,
     }
 }
 
@@ -223,6 +224,106 @@ fn foreign_or_damaged_checkpoints_are_refused() {
         assert_eq!(err.kind(), ErrorKind::Checkpoint, "{err}");
     }
     fs::remove_dir_all(root(&spec)).unwrap();
+}
+
+/// `spec` stopped `after` steps into its transient; its checkpoint copied to `to`.
+fn transient_checkpoint(spec: &RunSpec, after: u64, to: &Path) {
+    let mut first = None;
+    let outcome = run(spec, |p| {
+        if p.phase != Phase::Transient {
+            return Control::Continue;
+        }
+        let start = *first.get_or_insert(p.step);
+        if p.step >= start + after {
+            Control::Stop
+        } else {
+            Control::Continue
+        }
+    })
+    .unwrap();
+    assert!(matches!(
+        outcome,
+        RunOutcome::Interrupted {
+            phase: Phase::Transient,
+            ..
+        }
+    ));
+    fs::create_dir_all(to.parent().unwrap()).unwrap();
+    fs::copy(&spec.paths.checkpoint, to).unwrap();
+}
+
+#[test]
+fn a_branch_continues_the_source_under_its_own_solver() {
+    let reference = small_spec("branch-ref");
+    completed(run(&reference, |_| Control::Continue).unwrap());
+    let source = small_spec("branch-src");
+    let point = root(&source).join("point.ckpt");
+    transient_checkpoint(&source, 100, &point);
+
+    // Under the same settings a branch is the uninterrupted run, to the byte.
+    let mut same = small_spec("branch-same");
+    same.branch_from = Some(point.clone());
+    let s = completed(run(&same, |_| Control::Continue).unwrap());
+    assert_eq!(files_of(&same), files_of(&reference));
+    let from = s.branched_from.expect("a branched run says so");
+    assert_eq!(from.checkpoint, point.display().to_string());
+    assert_eq!(from.step, s.settle.steps + 100);
+    // Its own checkpoint, once it exists, is what a rerun resumes from, not the source.
+    assert!(completed(run(&same, |_| panic!("must not step")).unwrap()).already_done);
+
+    // Under a tighter tolerance it solves on from there, and says what the source used.
+    let mut tight = small_spec("branch-tight");
+    tight.config.solver.tol = reference.config.solver.tol / 10.0;
+    tight.branch_from = Some(point.clone());
+    let t = completed(run(&tight, |_| Control::Continue).unwrap());
+    assert_eq!(t.steps, s.steps);
+    assert_ne!(files_of(&tight), files_of(&reference));
+    let from = t.branched_from.unwrap();
+    assert_eq!(
+        from.solver["tol"].as_f64(),
+        Some(reference.config.solver.tol)
+    );
+    let total = |p: &PhaseTotals| p.sweeps_sum as f64 / p.steps as f64;
+    assert!(
+        total(&t.solver.recording) > total(&s.solver.recording),
+        "a tighter tolerance takes more sweeps: {} vs {}",
+        total(&t.solver.recording),
+        total(&s.solver.recording)
+    );
+
+    // Refused, naming the source: another seed, another dt, a checkpoint of the recording.
+    let mut other_seed = small_spec("branch-seed");
+    other_seed.seed = 8;
+    other_seed.branch_from = Some(point.clone());
+    let err = run(&other_seed, |_| Control::Continue).unwrap_err();
+    assert_eq!(err.kind(), ErrorKind::Checkpoint, "{err}");
+    assert!(err.to_string().contains("point.ckpt"), "{err}");
+    let mut other_dt = small_spec("branch-dt");
+    other_dt.config.solver.dt = 0.5e-3;
+    other_dt.branch_from = Some(point.clone());
+    let err = run(&other_dt, |_| Control::Continue).unwrap_err();
+    assert_eq!(err.kind(), ErrorKind::Config, "{err}");
+    assert!(err.to_string().contains("solver.dt"), "{err}");
+    let recording = root(&source).join("recording.ckpt");
+    let mut frames = 0;
+    run(&source, |p| {
+        frames = p.frames;
+        if p.frames >= 8 {
+            Control::Stop
+        } else {
+            Control::Continue
+        }
+    })
+    .unwrap();
+    assert!(frames >= 8);
+    fs::copy(&source.paths.checkpoint, &recording).unwrap();
+    let mut late = small_spec("branch-late");
+    late.branch_from = Some(recording);
+    let err = run(&late, |_| Control::Continue).unwrap_err();
+    assert!(err.to_string().contains("phase recording"), "{err}");
+    for spec in [reference, source, same, tight, other_seed, other_dt, late] {
+        let _ = fs::remove_dir_all(root(&spec));
+    }
 }
 
 #[test]
