@@ -413,6 +413,22 @@ def test_progress_sums_the_runs_steps() -> None:
     assert (bar.step, bar.total) == ({"60/0": 1200, "60/1": 50}, {"60/0": 1200, "60/1": 50})
 
 
+def test_progress_tells_running_runs_from_queued_ones(capsys: pytest.CaptureFixture[str]) -> None:
+    """Runs that have not reported yet wait for a worker: the bar says queued, not running."""
+    from drumrheo.sim.progress import ProgressBar as _Progress
+
+    keys = ["60/0", "60/1", "60/2"]
+    bar = _Progress(keys, dict.fromkeys(keys, 1000.0), enabled=True)
+    bar.handle((0.0, {"key": "60/0", "phase": "transient", "step": 300, "total_steps": 1200}))
+    bar.refresh()
+    bar.finish("60/1", "skipped")
+    bar.refresh()
+    bar.close()
+    lines = capsys.readouterr().err.replace("\r", "\n").splitlines()
+    assert any("complete 0/3, running 1, queued 2" in line for line in lines), lines
+    assert "complete 1/3, running 1, queued 1" in lines[-1], lines
+
+
 def test_the_speed_guard_stops_one_run_and_the_campaign_goes_on(
         tmp_path: Path, dask_cluster: dict[str, Any]) -> None:
     """Issue 13.6: the engine's guard (solver.max_speed) tripped in one run, through the real

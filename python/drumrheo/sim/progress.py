@@ -139,15 +139,20 @@ class ProgressBar:
             total = round(sum(self.total.values()))
             done = round(sum(self.step.values()))
             phases = list(self.phase.values())
+            # A run that has not reported yet waits for a worker.
+            queued = len(self.step) - len(self.phase)
         counts = {s: phases.count(s) for s in ("done", "skipped", "failed")}
-        running = len(self.step) - sum(counts.values()) - phases.count("cancelled")
+        running = len(phases) - sum(counts.values()) - phases.count("cancelled")
         self.bar.total = max(total, 1)
         if done > self.bar.n:
             self.bar.update(done - self.bar.n)
         postfix = f"complete {counts['done'] + counts['skipped']}/{len(self.step)}"
         if counts["failed"]:
             postfix += f", failed {counts['failed']}"
-        self.bar.set_postfix_str(f"{postfix}, running {max(running, 0)}", refresh=False)
+        postfix += f", running {max(running, 0)}"
+        if queued:
+            postfix += f", queued {queued}"
+        self.bar.set_postfix_str(postfix, refresh=False)
         self.bar.refresh()
 
     def close(self) -> None:
