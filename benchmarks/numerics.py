@@ -167,6 +167,13 @@ def main(argv: list[str] | None = None) -> int:
             say(str(err))
             return 2
         cost["base to the branch points"] = time.perf_counter() - t0
+    elif args.branch_turns is not None:
+        missing = [k for k in range(variant_runs)
+                   if not checkpoint_path(points, args.rpm, k).is_file()]
+        if missing:
+            say(f"--branch-turns: no branch point for run(s) {missing} in {points}: run the base "
+                "first (without --only, or with --only base)")
+            return 2
     for name, config in configs.items():
         if args.only is not None and name != args.only:
             continue
