@@ -126,19 +126,11 @@ fn stopped_runs_resume_to_identical_files() {
     ];
     let mut planned_after_settling = None;
     for (phase, after) in stops {
-        let mut first: Option<u64> = None;
         let mut last: Option<Progress> = None;
+        let mut stop = stop_after(phase, after);
         let outcome = run(&spec, |p| {
             last = Some(*p);
-            if p.phase != phase {
-                return Control::Continue;
-            }
-            let start = *first.get_or_insert(p.step);
-            if p.step >= start + after {
-                Control::Stop
-            } else {
-                Control::Continue
-            }
+            stop(p)
         })
         .unwrap();
         assert!(
@@ -226,11 +218,11 @@ fn foreign_or_damaged_checkpoints_are_refused() {
     fs::remove_dir_all(root(&spec)).unwrap();
 }
 
-/// `spec` stopped `after` steps into its transient; its checkpoint copied to `to`.
-fn transient_checkpoint(spec: &RunSpec, after: u64, to: &Path) {
+/// A progress callback that stops the run `after` steps into `phase`.
+fn stop_after(phase: Phase, after: u64) -> impl FnMut(&Progress) -> Control {
     let mut first = None;
-    let outcome = run(spec, |p| {
-        if p.phase != Phase::Transient {
+    move |p| {
+        if p.phase != phase {
             return Control::Continue;
         }
         let start = *first.get_or_insert(p.step);
@@ -239,8 +231,12 @@ fn transient_checkpoint(spec: &RunSpec, after: u64, to: &Path) {
         } else {
             Control::Continue
         }
-    })
-    .unwrap();
+    }
+}
+
+/// `spec` stopped `after` steps into its transient; its checkpoint copied to `to`.
+fn transient_checkpoint(spec: &RunSpec, after: u64, to: &Path) {
+    let outcome = run(spec, stop_after(Phase::Transient, after)).unwrap();
     assert!(matches!(
         outcome,
         RunOutcome::Interrupted {
