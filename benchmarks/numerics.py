@@ -44,10 +44,12 @@ from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
+import polars as pl
+
 from drumrheo.config import load_config, run_seed, steps_per_frame
 from drumrheo.data.dataset import open_dataset
 from drumrheo.data.manifest import read_manifest
-from drumrheo.data.paths import checkpoint_path, manifest_path
+from drumrheo.data.paths import checkpoint_path, manifest_path, run_dir
 from drumrheo.errors import ConfigError
 from drumrheo.report.comparison import compare
 from drumrheo.report.comparison_view import comparison_figure, markdown
@@ -113,6 +115,54 @@ def branch_points(base: dict[str, Any], out: Path, rpm: float, turns: float, poi
 def _complete(out: Path, rpm: float, run: int) -> bool:
     manifest = read_manifest(manifest_path(out, rpm, run))
     return manifest is not None and manifest.get("complete") is True
+
+
+def stats_rows(root: Path, rpm: float, run: int) -> pl.DataFrame:
+    """The run's stats table (settling, transient and recording rows), in step order."""
+    return pl.read_parquet(run_dir(root, "stats", rpm, run) / "*.parquet").sort("step")
+
+
+STATS_PANELS = (
+    ("sweeps_mean", "NLGS sweeps a step (mean over the row)"),
+    ("max_overlap_d", "largest overlap of the row (fraction of d)"),
+    ("surface_angle_deg", "bed-centroid angle (°)"),
+    ("wall_torque", "torque on the drum (N·m per m)"),
+)
+
+
+def branch_figure(out: Path, name: str, rpm: float, runs: int, path: Path) -> Path:
+    """The stats rows of each base run and its branched variant from the branch point on: what
+    the variant solver changes, and how long its flow takes to adapt (the recording starts at
+    the dotted line)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(STATS_PANELS), 1, figsize=(10, 11), sharex=True,
+                             layout="constrained")
+    for run in range(runs):
+        manifest = read_manifest(manifest_path(out / name, rpm, run)) or {}
+        start = int((manifest.get("branched_from") or {}).get("step", 0))
+        recording = int(manifest.get("steps", 0)) - int(manifest.get("n_frames", 0)) * int(
+            manifest.get("steps_per_frame", 0))
+        for side, colour, style in (("base", "k", "--"), (name, "tab:orange", "-")):
+            rows = stats_rows(out / side, rpm, run).filter(pl.col("step") > start)
+            for ax, (column, _) in zip(axes, STATS_PANELS, strict=True):
+                ax.plot(rows["t"], rows[column], color=colour, ls=style, lw=0.8,
+                        label=f"{side}, run {run}")
+        dt = float(manifest.get("dt", 0.0))
+        for ax in axes:
+            ax.axvline(recording * dt, color="grey", ls=":", lw=1)
+    for ax, (_, label) in zip(axes, STATS_PANELS, strict=True):
+        ax.set_ylabel(label, fontsize=8)
+    axes[0].legend(fontsize=7, ncols=2)
+    axes[-1].set_xlabel("t (s)")
+    fig.suptitle(f"{rpm:g} rpm: base and {name} from the branch point "
+                 "(recording from the dotted line)", fontsize=10)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -209,6 +259,10 @@ def main(argv: list[str] | None = None) -> int:
         comparison_figure(cmp, args.out / png, "base", name,
                           f"{args.preset}, {args.rpm:g} rpm: base vs {name}")
         sections.append(markdown(cmp, "base", name, f"{name} against the base", png))
+        if args.branch_turns is not None:
+            branch_png = f"numerics-{name}-branch.png"
+            branch_figure(args.out, name, args.rpm, variant_runs, args.out / branch_png)
+            sections.append(f"![{name}: the stats rows from the branch point]({branch_png})\n")
     (args.out / "numerics.json").write_text(json.dumps(result, indent=1, default=str))
     (args.out / "numerics.md").write_text("\n".join(sections))
     say(f"wrote {args.out / 'numerics.md'}")

@@ -60,6 +60,8 @@ def test_variants_branch_from_the_base_runs_transient(tmp_path: Path) -> None:
     assert source["solver"]["tol"] == base["solver"]["tol"]
     assert manifest["config"]["solver"]["tol"] == base["solver"]["tol"] / 10
     assert not table(tmp_path / "tight", "grains").equals(table(plain, "grains"))
+    png = nm.branch_figure(tmp_path, "tight", RPM, 1, tmp_path / "branch.png")
+    assert png.stat().st_size > 20_000
 
 
 def test_a_branch_point_outside_the_transient_is_refused(tmp_path: Path) -> None:
