@@ -429,6 +429,23 @@ def test_progress_tells_running_runs_from_queued_ones(capsys: pytest.CaptureFixt
     assert "complete 1/3, running 1, queued 1" in lines[-1], lines
 
 
+def test_progress_rate_leaves_out_the_steps_made_before(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """A resumed run's first report and a skipped run move the bar, not its rate."""
+    from drumrheo.sim.progress import ProgressBar as _Progress
+
+    keys = ["60/0", "60/1"]
+    bar = _Progress(keys, dict.fromkeys(keys, 1000.0), enabled=True)
+    bar.handle((0.0, {"key": "60/0", "phase": "transient", "step": 600, "total_steps": 1000}))
+    bar.finish("60/1", "skipped")
+    bar.refresh()
+    bar.handle((0.0, {"key": "60/0", "phase": "transient", "step": 610, "total_steps": 1000}))
+    bar.refresh()
+    assert (bar.bar.n, bar.bar.initial) == (1610, 1600)
+    bar.close()
+    capsys.readouterr()
+
+
 def test_the_speed_guard_stops_one_run_and_the_campaign_goes_on(
         tmp_path: Path, dask_cluster: dict[str, Any]) -> None:
     """Issue 13.6: the engine's guard (solver.max_speed) tripped in one run, through the real

@@ -92,13 +92,19 @@ def stopped(stop_event: str) -> bool:
 
 
 class ProgressBar:
-    """One tqdm bar over all runs' steps, fed by events from the workers."""
+    """One tqdm bar over all runs' steps, fed by events from the workers.
+
+    Steps a run had made before this session (a resumed or branched run's first report, a
+    skipped run's whole) move the bar but not its rate: counted as tqdm's ``initial``, so the
+    ETA is that of the steps being made."""
 
     def __init__(self, keys: list[str], estimates: dict[str, float], enabled: bool):
         self.lock = threading.Lock()
         self.total = dict(estimates)
         self.step = dict.fromkeys(keys, 0.0)
         self.phase: dict[str, str] = {}
+        self.earlier: dict[str, float] = {}
+        self.earlier_shown = 0
         self.bar: Any = None
         if enabled:
             from tqdm import tqdm
@@ -123,11 +129,14 @@ class ProgressBar:
                 self.total[key] = total
             if step is not None:
                 self.step[key] = max(self.step[key], min(step, self.total[key]))
+                self.earlier.setdefault(key, self.step[key])
 
     def finish(self, key: str, status: str) -> None:
         with self.lock:
             self.phase[key] = status
             if status in ("done", "skipped"):
+                if status == "skipped":
+                    self.earlier[key] = self.total[key]
                 self.step[key] = self.total[key]
             else:  # nothing more will come: do not wait for it in the ETA
                 self.total[key] = self.step[key]
@@ -141,6 +150,13 @@ class ProgressBar:
             phases = list(self.phase.values())
             # A run that has not reported yet waits for a worker.
             queued = len(self.step) - len(self.phase)
+            earlier = round(sum(self.earlier.values()))
+        if earlier > self.earlier_shown:
+            jump = earlier - self.earlier_shown
+            self.earlier_shown = earlier
+            self.bar.initial += jump
+            self.bar.n += jump
+            self.bar.last_print_n += jump
         counts = {s: phases.count(s) for s in ("done", "skipped", "failed")}
         running = len(phases) - sum(counts.values()) - phases.count("cancelled")
         self.bar.total = max(total, 1)
