@@ -160,7 +160,8 @@ def branch_figure(out: Path, name: str, rpm: float, runs: int, path: Path) -> Pa
     axes[-1].set_xlabel("t (s)")
     fig.suptitle(f"{rpm:g} rpm: base and {name} from the branch point "
                  "(recording from the dotted line)", fontsize=10)
-    fig.savefig(path, dpi=110)
+    # Thousands of rows a line: at 80 dpi the figure stays a few hundred kB.
+    fig.savefig(path, dpi=80)
     plt.close(fig)
     return path
 
