@@ -8,6 +8,7 @@ import pytest
 
 from benchmark_script import benchmark_script
 from drumrheo.config import load_config, run_seed, steps_per_frame
+from drumrheo.data.info import dataset_info, format_info
 from drumrheo.data.paths import checkpoint_path
 from drumrheo.errors import ConfigError, DatasetError
 from drumrheo.sim.runner import branched_runs, run_one
@@ -60,6 +61,9 @@ def test_variants_branch_from_the_base_runs_transient(tmp_path: Path) -> None:
     assert source["solver"]["tol"] == base["solver"]["tol"]
     assert manifest["config"]["solver"]["tol"] == base["solver"]["tol"] / 10
     assert not table(tmp_path / "tight", "grains").equals(table(plain, "grains"))
+    info = format_info(dataset_info(tmp_path / "tight"))
+    assert (f"run 0 branched at step {source['step']} from {checkpoint_path(points, RPM, 0)} "
+            f"(tol {base['solver']['tol']} -> {base['solver']['tol'] / 10})") in info, info
     png = nm.branch_figure(tmp_path, "tight", RPM, 1, tmp_path / "branch.png")
     assert png.stat().st_size > 20_000
 

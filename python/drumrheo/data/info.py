@@ -20,11 +20,13 @@ from typing import Any
 from drumrheo.data.checkpoint import progress_of
 from drumrheo.data.dataset import _scan_layout, open_dataset
 from drumrheo.data.footers import Footers
+from drumrheo.data.manifest import read_manifest
 from drumrheo.data.paths import (
     CHECKPOINTS_DIR,
     RPM_DIR,
     checkpoint_path,
     config_path,
+    manifest_path,
     rpm_label,
     run_label,
 )
@@ -93,6 +95,9 @@ def dataset_info(path: str | Path, *, footers: Footers | None = None) -> dict[st
         if key in meta:
             rec["status"] = "complete"
             rec["n_frames"] = int(meta[key]["n_frames"])
+            branch = _branched_from(root, *key)
+            if branch is not None:
+                rec["branched_from"] = branch
         elif key in ckpts:
             rec["status"] = "in_flight"
             rec.update(progress_of(checkpoint_path(root, *key)))
@@ -172,6 +177,28 @@ def _in_flight_line(r: dict[str, Any]) -> str:
             f"({_duration(r.get('checkpoint_age_s'))} ago)")
 
 
+def _branched_from(root: Path, rpm: float, run: int) -> dict[str, Any] | None:
+    """A branched run's source (docs/dataset.md, "branch") and the solver settings the branch
+    changed, ``{key: [source's, run's]}``."""
+    manifest = read_manifest(manifest_path(root, rpm, run)) or {}
+    source = manifest.get("branched_from")
+    if not isinstance(source, dict):
+        return None
+    before = source.get("solver") or {}
+    after = (manifest.get("config") or {}).get("solver") or {}
+    changed = {k: [before.get(k), after.get(k)] for k in sorted(set(before) | set(after))
+               if before.get(k) != after.get(k) and k != "threads"}
+    return {"checkpoint": source.get("checkpoint"), "step": source.get("step"),
+            "changed": changed}
+
+
+def _branch_line(r: dict[str, Any]) -> str:
+    b = r["branched_from"]
+    changes = ", ".join(f"{k} {old} -> {new}" for k, (old, new) in b["changed"].items())
+    return (f"    run {r['run']} branched at step {b['step']} from {b['checkpoint']}"
+            + (f" ({changes})" if changes else ""))
+
+
 def format_info(info: dict[str, Any]) -> str:
     """A human-readable summary of :func:`dataset_info`."""
     lines = [f"dataset {info['path']}"]
@@ -199,4 +226,5 @@ def format_info(info: dict[str, Any]) -> str:
                          f"{_bytes(t['bytes']):>9s}")
         lines += [_in_flight_line(r) for r in runs
                   if r["rpm"] == s["rpm"] and r["status"] == "in_flight"]
+        lines += [_branch_line(r) for r in runs if r["rpm"] == s["rpm"] and "branched_from" in r]
     return "\n".join(lines)
