@@ -20,13 +20,11 @@ from typing import Any
 from drumrheo.data.checkpoint import progress_of
 from drumrheo.data.dataset import _scan_layout, open_dataset
 from drumrheo.data.footers import Footers
-from drumrheo.data.manifest import read_manifest
 from drumrheo.data.paths import (
     CHECKPOINTS_DIR,
     RPM_DIR,
     checkpoint_path,
     config_path,
-    manifest_path,
     rpm_label,
     run_label,
 )
@@ -95,7 +93,7 @@ def dataset_info(path: str | Path, *, footers: Footers | None = None) -> dict[st
         if key in meta:
             rec["status"] = "complete"
             rec["n_frames"] = int(meta[key]["n_frames"])
-            branch = _branched_from(root, *key)
+            branch = _branched_from(layout[key].manifest or {})
             if branch is not None:
                 rec["branched_from"] = branch
         elif key in ckpts:
@@ -177,10 +175,9 @@ def _in_flight_line(r: dict[str, Any]) -> str:
             f"({_duration(r.get('checkpoint_age_s'))} ago)")
 
 
-def _branched_from(root: Path, rpm: float, run: int) -> dict[str, Any] | None:
+def _branched_from(manifest: dict[str, Any]) -> dict[str, Any] | None:
     """A branched run's source (docs/dataset.md, "branch") and the solver settings the branch
-    changed, ``{key: [source's, run's]}``."""
-    manifest = read_manifest(manifest_path(root, rpm, run)) or {}
+    changed, ``{key: [source's, run's]}``, from its manifest (as the layout scan read it)."""
     source = manifest.get("branched_from")
     if not isinstance(source, dict):
         return None

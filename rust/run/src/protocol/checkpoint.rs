@@ -39,9 +39,7 @@ impl Identity {
             ..self.clone()
         } == *wanted
     }
-}
 
-impl Identity {
     /// Whether the stored identity is of the run `wanted` describes but for the `[solver]`
     /// section: what a branch (`RunSpec::branch_from`) may change.
     pub(super) fn same_run_but_solver(&self, wanted: &Identity) -> bool {
