@@ -48,7 +48,7 @@ import polars as pl
 
 from drumrheo.config import load_config, run_seed, steps_per_frame
 from drumrheo.data.dataset import open_dataset
-from drumrheo.data.manifest import read_manifest
+from drumrheo.data.manifest import complete_manifest, read_manifest
 from drumrheo.data.paths import checkpoint_path, manifest_path, run_dir
 from drumrheo.errors import ConfigError
 from drumrheo.report.comparison import compare
@@ -93,7 +93,7 @@ def branch_points(base: dict[str, Any], out: Path, rpm: float, turns: float, poi
     for run in range(int(base["protocol"]["runs"])):
         if checkpoint_path(points, rpm, run).exists():
             continue
-        if _complete(out, rpm, run):
+        if complete_manifest(out, rpm, run) is not None:
             raise ConfigError(f"base run {run} is complete but has no branch point in {points}: "
                               "remove it from the base or drop --branch-turns")
         wanted.append(run)
@@ -110,11 +110,6 @@ def branch_points(base: dict[str, Any], out: Path, rpm: float, turns: float, poi
                        wanted, seeds, targets)
         for run, step in zip(wanted, steps, strict=True):
             say(f"base run {run}: branch point at step {step}")
-
-
-def _complete(out: Path, rpm: float, run: int) -> bool:
-    manifest = read_manifest(manifest_path(out, rpm, run))
-    return manifest is not None and manifest.get("complete") is True
 
 
 def stats_rows(root: Path, rpm: float, run: int) -> pl.DataFrame:

@@ -14,6 +14,7 @@ import pytest
 from drumrheo.data import synthetic as sy
 from drumrheo.data.dataset import open_dataset
 from drumrheo.data.info import dataset_info, format_info
+from drumrheo.data.manifest import complete_manifest
 from drumrheo.data.paths import manifest_path, part_name, run_dir
 from drumrheo.data.schemas import CONTACTS_SCHEMA, GRAINS_SCHEMA, STATS_SCHEMA
 from drumrheo.errors import DatasetError
@@ -85,6 +86,16 @@ def test_incomplete_runs_skipped_with_warning(small: Path) -> None:
     assert info["speeds"]["6"]["runs_incomplete"] == [1]
     text = format_info(info)
     assert "INCOMPLETE" in text and "rpm 2.5" in text and "incomplete: 1" in text
+
+
+def test_complete_manifest_only_of_a_complete_run(small: Path) -> None:
+    assert complete_manifest(small, 6, 0)["complete"] is True
+    incomplete = manifest_path(small, 6, 1)
+    incomplete.write_text(json.dumps({**json.loads(incomplete.read_text()), "complete": False}))
+    manifest_path(small, 2.5, 0).unlink()
+    manifest_path(small, 2.5, 1).write_text("{not json")
+    assert [complete_manifest(small, rpm, run) for rpm, run in
+            ((6, 1), (2.5, 0), (2.5, 1), (12, 0))] == [None] * 4
 
 
 def test_info_counts_rows_and_bytes(small: Path) -> None:

@@ -14,6 +14,7 @@ import uuid
 from pathlib import Path
 from typing import Any
 
+from drumrheo.data.paths import manifest_path
 from drumrheo.errors import DatasetError
 
 
@@ -32,6 +33,16 @@ def read_manifest(path: Path) -> dict[str, Any] | None:
     if not isinstance(manifest, dict):
         raise DatasetError(f"{path}: run manifest is not a JSON object")
     return manifest
+
+
+def complete_manifest(root: str | Path, rpm: float, run: int) -> dict[str, Any] | None:
+    """The manifest of run ``run`` at ``rpm`` in dataset ``root`` if the run is complete, else
+    None. A damaged manifest counts as not complete: running the run again says what is wrong."""
+    try:
+        manifest = read_manifest(manifest_path(root, rpm, run))
+    except DatasetError:
+        return None
+    return manifest if manifest is not None and manifest.get("complete") is True else None
 
 
 def write_atomic(path: Path, text: str) -> None:

@@ -38,8 +38,8 @@ from pathlib import Path
 from typing import Any
 
 from drumrheo.config import ConfigSource, load_config, run_seed, steps_per_frame
-from drumrheo.data.manifest import read_manifest
-from drumrheo.data.paths import manifest_path, rpm_label, run_label
+from drumrheo.data.manifest import complete_manifest
+from drumrheo.data.paths import rpm_label, run_label
 from drumrheo.errors import ConfigError, DrumrheoError, Terminated
 from drumrheo.sim.cluster import close, connect, quiet_reconnects, security_of
 from drumrheo.sim.progress import ProgressBar, plain, publisher, stopped
@@ -118,15 +118,6 @@ class SimulationSummary:
 # --- what runs on a worker --------------------------------------------------------------------
 
 
-def _complete_manifest(out: Path, rpm: float, run: int) -> dict[str, Any] | None:
-    try:
-        body = read_manifest(manifest_path(out, rpm, run))
-    except DrumrheoError:  # damaged: let the run itself decide (and say so)
-        return None
-    return body if body is not None and body.get("complete") is True else None
-
-
-
 def run_task(
     run_fn: RunFn,
     config: dict[str, Any],
@@ -154,7 +145,7 @@ def run_task(
     t0 = time.perf_counter()
     result: dict[str, Any] = {"rpm": rpm, "run": run, "seed": seed, "worker": where}
     if not overwrite:
-        manifest = _complete_manifest(root, rpm, run)
+        manifest = complete_manifest(root, rpm, run)
         if manifest is not None:
             if publish:
                 publish({"phase": "skipped"}, True)
