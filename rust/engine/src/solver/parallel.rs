@@ -1,8 +1,8 @@
 //! One contact problem on several threads (docs/physics.md §2.5, "Parallel sweep").
 //!
 //! Every thread of the pool runs the same sweep loop in lockstep. In each phase of the
-//! [`Schedule`] a thread sweeps its share of the phase's tasks, then waits at a barrier for the
-//! others; tasks of a phase share no movable body, so nothing a thread writes is read or written
+//! [`Schedule`] a thread sweeps its share of the phase's tasks, takes over the tasks a slower
+//! thread has not started yet ([`Cursor`]), then waits at a barrier for the others; tasks of a phase share no movable body, so nothing a thread writes is read or written
 //! by another before the barrier. A checking sweep leaves each task's `Quad` sums in a shared
 //! slot; after the sweep's last barrier every thread adds them with the same rule in task order
 //! ([`sweep_sums`]) and so takes the same decision to stop. The result is bit-identical to the
@@ -15,7 +15,7 @@
 //! cores the waiting threads give their core to the one that is late.
 
 use std::cell::UnsafeCell;
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Condvar, Mutex};
 
 use super::chebyshev;
@@ -85,8 +85,9 @@ impl SpinBarrier {
 /// never two checks later (a barrier lies between).
 struct SharedSums(Vec<[UnsafeCell<Sums>; 2]>);
 
-// SAFETY: slot (t, set) is written only by the thread that owns task t, during a checking sweep,
-// and read by all threads only after that sweep's last barrier; see `SharedSums`.
+// SAFETY: slot (t, set) is written only by the one thread that sweeps task t in a checking sweep
+// (its `Cursor` hands each task out once), and read by all threads only after that sweep's last
+// barrier; see `SharedSums`.
 unsafe impl Sync for SharedSums {}
 
 impl SharedSums {
@@ -96,8 +97,51 @@ impl SharedSums {
     }
 }
 
-/// Which tasks each thread sweeps, per phase: the phase's tasks in task order cut into one
-/// contiguous run per thread, of about equal work (block count), each task going to the
+/// Where a thread stands in its share of one phase: its owner takes the share's tasks from the
+/// front, a thread that has run out of its own takes them from the back, one compare-and-swap
+/// each (front in the high 32 bits, back in the low). So a thread that is late (a slower core, a
+/// region that misses the cache more) hands its last tasks to the other: who sweeps a task does
+/// not change the bits, since tasks of a phase move disjoint bodies. Aligned to a cache line so
+/// that two threads' cursors do not share one.
+#[repr(align(64))]
+struct Cursor(AtomicU64);
+
+impl Cursor {
+    fn new(len: usize) -> Self {
+        Self(AtomicU64::new(len as u64))
+    }
+
+    /// Sets the share back to all `len` tasks; only while no other thread reads it.
+    fn reset(&self, len: usize) {
+        self.0.store(len as u64, Ordering::Relaxed);
+    }
+
+    /// The next task index from the front (`from_back` false) or the back, if any is left.
+    fn take(&self, from_back: bool) -> Option<usize> {
+        let mut now = self.0.load(Ordering::Relaxed);
+        loop {
+            let (front, back) = (now >> 32, now & u64::from(u32::MAX));
+            if front >= back {
+                return None;
+            }
+            let (next, taken) = if from_back {
+                (now - 1, back - 1)
+            } else {
+                (now + (1 << 32), front)
+            };
+            match self
+                .0
+                .compare_exchange_weak(now, next, Ordering::AcqRel, Ordering::Relaxed)
+            {
+                Ok(_) => return Some(taken as usize),
+                Err(seen) => now = seen,
+            }
+        }
+    }
+}
+
+/// Which tasks each thread sweeps first (its share), per phase: the phase's tasks in task order
+/// cut into one contiguous run per thread, of about equal work (block count), each task going to the
 /// thread whose share holds its middle. Contiguous because the world orders tasks in space:
 /// a thread keeps the same region of the bed, and the grains it moves in its cache, from sweep
 /// to sweep and phase to phase (a share by size alone was measured 15 % slower on 2 threads
@@ -153,6 +197,10 @@ pub(super) fn iterate(
             })
             .collect(),
     );
+    let cursors: Vec<Cursor> = shares
+        .iter()
+        .map(|share| Cursor::new(share.len()))
+        .collect();
     let barrier = SpinBarrier::new(threads);
     let reports = pool.broadcast(|ctx| {
         let me = ctx.index();
@@ -160,14 +208,24 @@ pub(super) fn iterate(
         let sweep = |sweep: Sweep| {
             let check = sweep.check;
             for &p in &busy_phases {
-                for &t in &shares[p * threads + me] {
-                    let s = sweep_task(t, sweep);
-                    if check {
-                        // SAFETY: this thread owns task t (see `SharedSums`).
-                        unsafe { *sums.slot(t, set) = s };
+                // Its own share first, then what the others have not started, from their end.
+                for (owner, from_back) in (0..threads).map(|k| ((me + k) % threads, k > 0)) {
+                    let (share, cursor) =
+                        (&shares[p * threads + owner], &cursors[p * threads + owner]);
+                    while let Some(k) = cursor.take(from_back) {
+                        let t = share[k];
+                        let s = sweep_task(t, sweep);
+                        if check {
+                            // SAFETY: the cursor gave task t to this thread alone (see
+                            // `SharedSums`).
+                            unsafe { *sums.slot(t, set) = s };
+                        }
                     }
                 }
                 barrier.wait();
+                // Nobody takes from this phase's cursors again before the next sweep's phase p,
+                // which lies beyond at least one more barrier.
+                cursors[p * threads + me].reset(shares[p * threads + me].len());
             }
             if !check {
                 return Sums::default();
@@ -246,6 +304,35 @@ mod tests {
         });
         assert_eq!(seen, vec![true; 3]);
         assert_eq!(barrier.sleepers.load(Ordering::Relaxed), 0);
+    }
+
+    /// An owner taking from the front and two thieves from the back get every task exactly once.
+    #[test]
+    fn a_cursor_hands_out_each_task_once() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(3)
+            .build()
+            .unwrap();
+        let len = 1000;
+        let cursor = Cursor::new(len);
+        let taken = pool.broadcast(|ctx| {
+            let mut mine = Vec::new();
+            while let Some(k) = cursor.take(ctx.index() > 0) {
+                mine.push(k);
+            }
+            mine
+        });
+        let mut all: Vec<usize> = taken.concat();
+        all.sort_unstable();
+        assert_eq!(all, (0..len).collect::<Vec<_>>());
+        // The owner's tasks are a run from the front, each thief's a run down from the back.
+        assert!(taken[0].windows(2).all(|w| w[1] > w[0]));
+        assert!(taken[1..].iter().all(|t| t.windows(2).all(|w| w[1] < w[0])));
+        cursor.reset(3);
+        assert_eq!(
+            [false, true, true, false].map(|b| cursor.take(b)),
+            [Some(0), Some(2), Some(1), None]
+        );
     }
 
     #[test]
