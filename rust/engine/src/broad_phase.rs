@@ -87,8 +87,10 @@ impl CellGrid {
     }
 
     fn cell_coords(&self, x: f64, y: f64) -> (usize, usize) {
-        let cx = (((x - self.origin[0]) / self.cell).floor().max(0.0) as usize).min(self.nx - 1);
-        let cy = (((y - self.origin[1]) / self.cell).floor().max(0.0) as usize).min(self.ny - 1);
+        // `as usize` truncates towards zero and saturates (negative and NaN to 0): floor
+        // clamped at 0, without a call to libm's floor (not inlined below SSE4.1).
+        let cx = (((x - self.origin[0]) / self.cell) as usize).min(self.nx - 1);
+        let cy = (((y - self.origin[1]) / self.cell) as usize).min(self.ny - 1);
         (cx, cy)
     }
 

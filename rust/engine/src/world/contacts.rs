@@ -59,14 +59,34 @@ impl World {
         std::mem::swap(&mut self.pairs, &mut self.pair_scratch);
     }
 
+    /// Fills `cache_start` from the key-sorted cache (keys lead with the grain's slot). A grain
+    /// has a handful of entries, so a lookup scans them instead of binary-searching the whole
+    /// cache: that search, a cache miss at most of its ~14 probes, was a fifth of the step's
+    /// time outside the solver (perf, paper preset).
+    fn index_cache(&mut self) {
+        let n = self.grains.len();
+        self.cache_start.clear();
+        let mut k = 0usize;
+        for i in 0..=n as u64 {
+            while k < self.cache.len() && self.cache[k].0 >> 32 < i {
+                k += 1;
+            }
+            self.cache_start.push(k as u32);
+        }
+    }
+
+    /// The last step's impulses of the contact with key `k` (of a grain slot below the grain
+    /// count), zero if it had none; keys are unique.
     fn warm_impulse(&self, k: u64) -> (f64, f64) {
         if !self.sweep.warm_start {
             return (0.0, 0.0);
         }
-        match self.cache.binary_search_by_key(&k, |e| e.0) {
-            Ok(pos) => (self.cache[pos].1, self.cache[pos].2),
-            Err(_) => (0.0, 0.0),
-        }
+        let i = (k >> 32) as usize;
+        let entries = self.cache_start[i] as usize..self.cache_start[i + 1] as usize;
+        self.cache[entries]
+            .iter()
+            .find(|e| e.0 == k)
+            .map_or((0.0, 0.0), |e| (e.1, e.2))
     }
 
     /// Local frames, gaps, Delassus diagonals and constant velocity terms of the active
@@ -78,6 +98,7 @@ impl World {
     /// g(q_{k+1}) ≥ 0 to first order, and the law needs no other change. With
     /// [`Activation::ClosingGap`] only the open candidates with g̃ + 2θh U⁻_n < 0 do.
     pub(super) fn prepare_contacts(&mut self) {
+        self.index_cache();
         let n = self.grains.len();
         let wall_body = n as u32;
         self.solver_contacts.clear();
@@ -247,16 +268,33 @@ impl World {
     }
 
     pub(super) fn store_impulses(&mut self) {
-        self.new_cache.clear();
-        for (k, c) in self.solver_contacts.iter().enumerate() {
-            self.new_cache.push((
-                key(self.contacts.slot_i[k], self.contacts.partner[k]),
-                c.r_n,
-                c.r_t,
-            ));
+        // Key order in linear time (a sort of the whole cache was 2 % of a step): a counting
+        // sort on the grain slot, which leads the key, then each grain's handful of entries by
+        // key. Keys are unique, so this is the order any sort gives.
+        let slots = &self.contacts.slot_i;
+        let ends = &mut self.cache_scratch;
+        ends.clear();
+        ends.resize(self.grains.len() + 1, 0);
+        for &i in slots {
+            ends[i as usize + 1] += 1;
         }
-        // Walls come first in solver order, so the keys need one sort to be searchable.
-        self.new_cache.sort_unstable_by_key(|e| e.0);
+        for i in 1..ends.len() {
+            ends[i] += ends[i - 1];
+        }
+        self.new_cache.clear();
+        self.new_cache.resize(slots.len(), (0, 0.0, 0.0));
+        for (k, c) in self.solver_contacts.iter().enumerate() {
+            let i = slots[k] as usize;
+            self.new_cache[ends[i] as usize] =
+                (key(slots[k], self.contacts.partner[k]), c.r_n, c.r_t);
+            ends[i] += 1;
+        }
+        // ends[i] is now where grain i's entries end.
+        let mut begin = 0;
+        for &end in &ends[..ends.len() - 1] {
+            self.new_cache[begin..end as usize].sort_unstable_by_key(|e| e.0);
+            begin = end as usize;
+        }
         std::mem::swap(&mut self.cache, &mut self.new_cache);
         self.contacts.r_n.clear();
         self.contacts.r_t.clear();

@@ -52,6 +52,10 @@ pub struct World {
     pub(crate) y_pred: Vec<f64>,
     v_begin: Vec<BodyVel>,
     new_cache: Vec<(u64, f64, f64)>,
+    /// Grain i's entries of `cache` are `cache[cache_start[i]..cache_start[i + 1]]`; rebuilt
+    /// before each use (`index_cache`).
+    cache_start: Vec<u32>,
+    cache_scratch: Vec<u32>,
     wall_scratch: Vec<(Partner, f64, [f64; 2], f64)>,
     pool: Option<rayon::ThreadPool>,
 }
@@ -97,6 +101,8 @@ impl World {
             y_pred: Vec::new(),
             v_begin: Vec::new(),
             new_cache: Vec::new(),
+            cache_start: Vec::new(),
+            cache_scratch: Vec::new(),
             wall_scratch: Vec::new(),
             pool,
         }
