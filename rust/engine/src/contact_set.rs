@@ -25,17 +25,6 @@ impl ContactSet {
     pub fn is_empty(&self) -> bool {
         self.slot_i.is_empty()
     }
-    /// Applies `f` to every per-contact column that `prepare_contacts` fills.
-    pub(crate) fn each_column(&mut self, mut f: impl FnMut(&mut dyn ColumnOps)) {
-        f(&mut self.slot_i);
-        f(&mut self.partner);
-        f(&mut self.cx);
-        f(&mut self.cy);
-        f(&mut self.nx);
-        f(&mut self.ny);
-        f(&mut self.gap);
-    }
-
     pub(crate) fn clear(&mut self) {
         self.slot_i.clear();
         self.partner.clear();
@@ -46,26 +35,5 @@ impl ContactSet {
         self.gap.clear();
         self.r_n.clear();
         self.r_t.clear();
-    }
-}
-
-/// Reordering of one column of the contact set.
-pub(crate) trait ColumnOps {
-    fn rotate_left(&mut self, k: usize);
-    fn reverse_prefix(&mut self, k: usize);
-    /// Entry k becomes the old entry `order[k]`.
-    fn permute(&mut self, order: &[u32]);
-}
-
-impl<T: Copy> ColumnOps for Vec<T> {
-    fn rotate_left(&mut self, k: usize) {
-        self.as_mut_slice().rotate_left(k);
-    }
-    fn reverse_prefix(&mut self, k: usize) {
-        self[..k].reverse();
-    }
-    fn permute(&mut self, order: &[u32]) {
-        let permuted: Vec<T> = order.iter().map(|&k| self[k as usize]).collect();
-        *self = permuted;
     }
 }

@@ -5,8 +5,18 @@
 
 use super::{key, World};
 use crate::settings::{Activation, SweepOrder};
-use crate::solver::SolverContact;
+use crate::solver::{Schedule, SolverContact};
 use crate::walls::Partner;
+
+/// Whether an open candidate (g̃ > 0) with normal velocity u⁻_n at the step's start enters the
+/// step.
+fn open_enters(activation: Activation, theta_h: f64, gap: f64, u_minus_n: f64) -> bool {
+    match activation {
+        Activation::PredictedGap => false,
+        Activation::GapTerm => true,
+        Activation::ClosingGap => gap + 2.0 * theta_h * u_minus_n < 0.0,
+    }
+}
 
 impl World {
     pub(super) fn order_pairs(&mut self) {
@@ -99,24 +109,73 @@ impl World {
     /// [`Activation::ClosingGap`] only the open candidates with g̃ + 2θh U⁻_n < 0 do.
     pub(super) fn prepare_contacts(&mut self) {
         self.index_cache();
-        let n = self.grains.len();
-        let wall_body = n as u32;
         self.solver_contacts.clear();
         self.contacts.clear();
-        let mut candidates = self.pairs.len() as u32;
-        // Wall candidates of one grain; a field so the step loop does not allocate.
+        // Made in task order (docs/physics.md §2.7): each domain's wall contacts (in slot order,
+        // reversed top-down) before its pairs (after them with `walls_last`), then the
+        // boundaries' pairs, so the contacts need no sort into tasks afterwards (that sort and
+        // the permutation of every column were 40 % of this stage).
+        let domains = self.domains();
+        let n = self.grains.len();
+        let tasks = if domains.count() == 1 {
+            1
+        } else {
+            domains.tasks()
+        };
         let mut walls = std::mem::take(&mut self.wall_scratch);
+        let mut task_sizes = std::mem::take(&mut self.task_sizes);
+        task_sizes.clear();
+        let mut candidates = self.pairs.len() as u32;
+        let (mut first_grain, mut first_pair) = (0usize, 0usize);
+        for t in 0..tasks {
+            let before = self.solver_contacts.len();
+            let mut own = first_grain..first_grain;
+            if t < domains.count() {
+                while own.end < n && (tasks == 1 || domains.of_slot(own.end as u32) == t) {
+                    own.end += 1;
+                }
+                first_grain = own.end;
+            }
+            let pairs = first_pair..first_pair + self.task_pairs[t];
+            first_pair = pairs.end;
+            if !self.sweep.walls_last {
+                candidates += self.push_wall_contacts(own.clone(), &mut walls);
+            }
+            self.push_pair_contacts(pairs);
+            if self.sweep.walls_last {
+                candidates += self.push_wall_contacts(own, &mut walls);
+            }
+            task_sizes.push(self.solver_contacts.len() - before);
+        }
+        self.schedule = if tasks == 1 {
+            Schedule::single(self.solver_contacts.len())
+        } else {
+            domains.schedule(&task_sizes)
+        };
+        self.stats.candidate_contacts = candidates;
+        self.wall_scratch = walls;
+        self.task_sizes = task_sizes;
+    }
+
+    /// The wall contacts of the grains in `grains` (ascending slots, walked backwards
+    /// top-down); returns how many wall candidates they had. `walls` is scratch.
+    fn push_wall_contacts(
+        &mut self,
+        grains: std::ops::Range<usize>,
+        walls: &mut Vec<(Partner, f64, [f64; 2], f64)>,
+    ) -> u32 {
+        let wall_body = self.grains.len() as u32;
         let p = &self.params;
         let g = &self.grains;
         let theta_h = p.theta * p.dt;
-        // Whether an open candidate (g̃ > 0) with normal velocity u⁻_n at the step's start
-        // enters the step.
-        let open_enters = |gap: f64, u_minus_n: f64| match p.activation {
-            Activation::PredictedGap => false,
-            Activation::GapTerm => true,
-            Activation::ClosingGap => gap + 2.0 * theta_h * u_minus_n < 0.0,
+        let mut candidates = 0;
+        let top_down = self.sweep.order == SweepOrder::TopDown;
+        let order: &mut dyn Iterator<Item = usize> = if top_down {
+            &mut grains.rev()
+        } else {
+            &mut grains.into_iter()
         };
-        for i in 0..n {
+        for i in order {
             let (xi, yi, ri) = (self.x_pred[i], self.y_pred[i], g.radius[i]);
             walls.clear();
             if let Some(drum) = &self.drum {
@@ -139,11 +198,11 @@ impl World {
                 }
             }
             candidates += walls.len() as u32;
-            for &(partner, gap, nrm, wall_ut) in &walls {
+            for &(partner, gap, nrm, wall_ut) in walls.iter() {
                 let open = gap > 0.0;
                 let v = self.v_begin[i];
                 let u_minus_n = v[0] * nrm[0] + v[1] * nrm[1];
-                if open && !open_enters(gap, u_minus_n) {
+                if open && !open_enters(p.activation, theta_h, gap, u_minus_n) {
                     continue;
                 }
                 let mi = g.inv_mass[i];
@@ -182,8 +241,15 @@ impl World {
                 self.contacts.gap.push(gap);
             }
         }
-        let n_walls = self.solver_contacts.len();
-        for &(i, j) in &self.pairs {
+        candidates
+    }
+
+    /// The contacts of the candidate pairs `self.pairs[pairs]` that enter the step.
+    fn push_pair_contacts(&mut self, pairs: std::ops::Range<usize>) {
+        let p = &self.params;
+        let g = &self.grains;
+        let theta_h = p.theta * p.dt;
+        for &(i, j) in &self.pairs[pairs] {
             let (iu, ju) = (i as usize, j as usize);
             let (dx, dy) = (
                 self.x_pred[iu] - self.x_pred[ju],
@@ -200,7 +266,7 @@ impl World {
             let (vi, vj) = (self.v_begin[iu], self.v_begin[ju]);
             let (dvx, dvy) = (vi[0] - vj[0], vi[1] - vj[1]);
             let u_minus_n = dvx * nrm[0] + dvy * nrm[1];
-            if open && !open_enters(gap, u_minus_n) {
+            if open && !open_enters(p.activation, theta_h, gap, u_minus_n) {
                 continue;
             }
             let u_minus_t = -dvx * nrm[1] + dvy * nrm[0] - ri * vi[2] - rj * vj[2];
@@ -238,17 +304,6 @@ impl World {
             self.contacts.nx.push(nrm[0]);
             self.contacts.ny.push(nrm[1]);
             self.contacts.gap.push(gap);
-        }
-        self.stats.candidate_contacts = candidates;
-        self.wall_scratch = walls;
-        // Wall contacts were made in ascending slot order, in front of the pairs.
-        if self.sweep.order == SweepOrder::TopDown {
-            self.solver_contacts[..n_walls].reverse();
-            self.contacts.each_column(|c| c.reverse_prefix(n_walls));
-        }
-        if self.sweep.walls_last {
-            self.solver_contacts.rotate_left(n_walls);
-            self.contacts.each_column(|c| c.rotate_left(n_walls));
         }
     }
 

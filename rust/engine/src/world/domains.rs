@@ -13,9 +13,7 @@
 //! number of threads.
 
 use super::World;
-use crate::contact_set::ColumnOps;
 use crate::solver::Schedule;
-use crate::walls::Partner;
 
 /// Grains per domain when D is left to the engine: enough that a task's sweep dwarfs a
 /// barrier, few enough that the paper drum (7183 grains) has 16 domains for 16 cores.
@@ -45,7 +43,7 @@ impl Domains {
         self.count
     }
 
-    fn of_slot(&self, slot: u32) -> usize {
+    pub(super) fn of_slot(&self, slot: u32) -> usize {
         (slot as u64 * self.count as u64 / self.grains as u64) as usize
     }
 
@@ -72,15 +70,8 @@ impl Domains {
         }
     }
 
-    fn task_of(&self, slot_i: u32, partner: Partner) -> usize {
-        match partner {
-            Partner::Grain(j) => self.task_of_pair(slot_i, j),
-            _ => self.of_slot(slot_i),
-        }
-    }
-
     /// The schedule of tasks with these contact counts (task order).
-    fn schedule(&self, counts: &[usize]) -> Schedule {
+    pub(super) fn schedule(&self, counts: &[usize]) -> Schedule {
         let d = self.count;
         let e = d + self.even_boundaries();
         Schedule::from_phases([
@@ -136,39 +127,19 @@ impl World {
     pub(super) fn split_pairs_by_task(&mut self) {
         let domains = self.domains();
         if domains.count() == 1 {
-            self.interleave_pairs(&[self.pairs.len()]);
-            return;
+            self.task_pairs = vec![self.pairs.len()];
+        } else {
+            self.task_pairs = sort_by_task(
+                &self.pairs,
+                domains.tasks(),
+                |&(i, j)| domains.task_of_pair(i, j),
+                &mut self.pair_scratch,
+            );
+            std::mem::swap(&mut self.pairs, &mut self.pair_scratch);
         }
-        let counts = sort_by_task(
-            &self.pairs,
-            domains.tasks(),
-            |&(i, j)| domains.task_of_pair(i, j),
-            &mut self.pair_scratch,
-        );
-        std::mem::swap(&mut self.pairs, &mut self.pair_scratch);
+        let counts = std::mem::take(&mut self.task_pairs);
         self.interleave_pairs(&counts);
-    }
-
-    /// Puts the active contacts in task order (walls before pairs within a task, as
-    /// `prepare_contacts` made them) and sets the schedule.
-    pub(super) fn schedule_contacts(&mut self) {
-        let domains = self.domains();
-        let n = self.solver_contacts.len();
-        if domains.count() == 1 {
-            self.schedule = Schedule::single(n);
-            return;
-        }
-        let (slot_i, partner) = (&self.contacts.slot_i, &self.contacts.partner);
-        let mut order = Vec::with_capacity(n);
-        let counts = sort_by_task(
-            &(0..n as u32).collect::<Vec<_>>(),
-            domains.tasks(),
-            |&k| domains.task_of(slot_i[k as usize], partner[k as usize]),
-            &mut order,
-        );
-        self.solver_contacts.permute(&order);
-        self.contacts.each_column(|c| c.permute(&order));
-        self.schedule = domains.schedule(&counts);
+        self.task_pairs = counts;
     }
 }
 
@@ -188,7 +159,7 @@ mod tests {
         assert_eq!(d.task_of_pair(29, 30), 5);
         assert_eq!(d.task_of_pair(19, 20), 6);
         assert_eq!(d.task_of_pair(5, 25), 7);
-        assert_eq!(d.task_of(25, Partner::Drum), 2);
+        assert_eq!(d.of_slot(25), 2); // and so are its wall contacts
         let s = d.schedule(&[1, 2, 3, 4, 5, 6, 7, 8]);
         assert_eq!((s.phases(), s.tasks(), s.contacts()), (4, 8, 36));
         assert_eq!(

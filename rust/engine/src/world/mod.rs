@@ -56,6 +56,11 @@ pub struct World {
     /// before each use (`index_cache`).
     cache_start: Vec<u32>,
     cache_scratch: Vec<u32>,
+    /// Candidate pairs per task, in the order of `pairs` (`split_pairs_by_task`).
+    task_pairs: Vec<usize>,
+    /// Active contacts per task (`prepare_contacts`), for the schedule.
+    task_sizes: Vec<usize>,
+    /// Wall candidates of one grain; a field so the step loop does not allocate.
     wall_scratch: Vec<(Partner, f64, [f64; 2], f64)>,
     pool: Option<rayon::ThreadPool>,
 }
@@ -103,6 +108,8 @@ impl World {
             new_cache: Vec::new(),
             cache_start: Vec::new(),
             cache_scratch: Vec::new(),
+            task_pairs: Vec::new(),
+            task_sizes: Vec::new(),
             wall_scratch: Vec::new(),
             pool,
         }
@@ -190,7 +197,6 @@ impl World {
         self.detect();
         let t1 = Instant::now();
         self.prepare_contacts();
-        self.schedule_contacts();
         self.warm_start();
         let t2 = Instant::now();
         let mut settings = self.params.solver_settings();
