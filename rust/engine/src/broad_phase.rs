@@ -117,13 +117,12 @@ impl CellGrid {
             for gy in cy.saturating_sub(1)..=(cy + 1).min(self.ny - 1) {
                 for gx in cx.saturating_sub(1)..=(cx + 1).min(self.nx - 1) {
                     let c = gy * self.nx + gx;
-                    for &j in
-                        &self.slots[self.cell_start[c] as usize..self.cell_start[c + 1] as usize]
-                    {
+                    // A cell's slots ascend (`build` places them in slot order), so the
+                    // partners j > i are its tail: below and left of i, most cells have none.
+                    let cell =
+                        &self.slots[self.cell_start[c] as usize..self.cell_start[c + 1] as usize];
+                    for &j in cell.iter().rev().take_while(|&&j| j as usize > i) {
                         let j = j as usize;
-                        if j <= i {
-                            continue;
-                        }
                         let (dx, dy) = (x[i] - x[j], y[i] - y[j]);
                         let reach = radius[i] + radius[j] + alert;
                         if dx * dx + dy * dy < reach * reach {

@@ -116,7 +116,6 @@ impl World {
         // boundaries' pairs, so the contacts need no sort into tasks afterwards (that sort and
         // the permutation of every column were 40 % of this stage).
         let domains = self.domains();
-        let n = self.grains.len();
         let tasks = if domains.count() == 1 {
             1
         } else {
@@ -131,9 +130,7 @@ impl World {
             let before = self.solver_contacts.len();
             let mut own = first_grain..first_grain;
             if t < domains.count() {
-                while own.end < n && (tasks == 1 || domains.of_slot(own.end as u32) == t) {
-                    own.end += 1;
-                }
+                own.end = domains.first_slot(t + 1);
                 first_grain = own.end;
             }
             let pairs = first_pair..first_pair + self.task_pairs[t];

@@ -43,8 +43,25 @@ impl Domains {
         self.count
     }
 
-    pub(super) fn of_slot(&self, slot: u32) -> usize {
+    /// The domain of a slot: ⌊slot · D / N⌋. A division is slow at two per candidate pair, so
+    /// the step looks domains up in a [`Domains::slot_table`] instead.
+    #[cfg(test)]
+    fn of_slot(&self, slot: u32) -> usize {
         (slot as u64 * self.count as u64 / self.grains as u64) as usize
+    }
+
+    /// The first slot of domain d (d ≤ D; for D, the grain count): the least s with
+    /// ⌊s · D / N⌋ ≥ d, that is ⌈d · N / D⌉.
+    pub(super) fn first_slot(&self, d: usize) -> usize {
+        (d as u64 * self.grains as u64).div_ceil(self.count as u64) as usize
+    }
+
+    /// The domain of every slot, in `out`.
+    pub(super) fn slot_table(&self, out: &mut Vec<u32>) {
+        out.clear();
+        for d in 0..self.count {
+            out.resize(self.first_slot(d + 1), d as u32);
+        }
     }
 
     /// Even boundaries (0, 2, …): the tasks of the second phase.
@@ -57,11 +74,9 @@ impl Domains {
         2 * self.count
     }
 
-    fn task_of_pair(&self, i: u32, j: u32) -> usize {
-        let (a, b) = {
-            let (a, b) = (self.of_slot(i), self.of_slot(j));
-            (a.min(b), a.max(b))
-        };
+    /// The task of a pair whose grains are in domains `a` and `b`.
+    fn task_of_pair(&self, a: u32, b: u32) -> usize {
+        let (a, b) = (a.min(b) as usize, a.max(b) as usize);
         match b - a {
             0 => a,
             1 if a % 2 == 0 => self.count + a / 2,
@@ -129,10 +144,12 @@ impl World {
         if domains.count() == 1 {
             self.task_pairs = vec![self.pairs.len()];
         } else {
+            domains.slot_table(&mut self.slot_domain);
+            let of = &self.slot_domain;
             self.task_pairs = sort_by_task(
                 &self.pairs,
                 domains.tasks(),
-                |&(i, j)| domains.task_of_pair(i, j),
+                |&(i, j)| domains.task_of_pair(of[i as usize], of[j as usize]),
                 &mut self.pair_scratch,
             );
             std::mem::swap(&mut self.pairs, &mut self.pair_scratch);
@@ -153,13 +170,16 @@ mod tests {
         // 1|2, 7 the rest.
         let d = Domains::new(40, Some(4));
         assert_eq!(d.tasks(), 8);
-        assert_eq!(d.task_of_pair(0, 9), 0);
-        assert_eq!(d.task_of_pair(30, 39), 3);
-        assert_eq!(d.task_of_pair(9, 10), 4);
-        assert_eq!(d.task_of_pair(29, 30), 5);
-        assert_eq!(d.task_of_pair(19, 20), 6);
-        assert_eq!(d.task_of_pair(5, 25), 7);
-        assert_eq!(d.of_slot(25), 2); // and so are its wall contacts
+        let mut of = Vec::new();
+        d.slot_table(&mut of);
+        let task = |i: usize, j: usize| d.task_of_pair(of[i], of[j]);
+        assert_eq!(task(0, 9), 0);
+        assert_eq!(task(30, 39), 3);
+        assert_eq!(task(9, 10), 4);
+        assert_eq!(task(29, 30), 5);
+        assert_eq!(task(19, 20), 6);
+        assert_eq!(task(5, 25), 7);
+        assert_eq!(of[25], 2); // and so are its wall contacts
         let s = d.schedule(&[1, 2, 3, 4, 5, 6, 7, 8]);
         assert_eq!((s.phases(), s.tasks(), s.contacts()), (4, 8, 36));
         assert_eq!(
@@ -175,6 +195,31 @@ mod tests {
         assert_eq!(Domains::new(7183, None).count(), 16);
         assert_eq!(Domains::new(100_000, None).count(), 16);
         assert_eq!(Domains::new(3, Some(8)).count(), 3);
+    }
+
+    /// The table and the first slots give ⌊slot · D / N⌋ for every slot.
+    #[test]
+    fn the_slot_table_is_the_division() {
+        let mut of = Vec::new();
+        for (n, fixed) in [
+            (7183, None),
+            (1000, Some(3)),
+            (40, Some(7)),
+            (5, Some(5)),
+            (3, Some(8)),
+        ] {
+            let d = Domains::new(n, fixed);
+            d.slot_table(&mut of);
+            assert_eq!(of.len(), n);
+            for s in 0..n {
+                assert_eq!(of[s] as usize, d.of_slot(s as u32), "slot {s} of {n}");
+            }
+            for k in 0..=d.count() {
+                let first = d.first_slot(k);
+                assert!(first == n || d.of_slot(first as u32) == k);
+                assert!(first == 0 || d.of_slot(first as u32 - 1) < k);
+            }
+        }
     }
 
     #[test]

@@ -56,6 +56,8 @@ pub struct World {
     /// before each use (`index_cache`).
     cache_start: Vec<u32>,
     cache_scratch: Vec<u32>,
+    /// The domain of each slot (`Domains::slot_table`).
+    slot_domain: Vec<u32>,
     /// Candidate pairs per task, in the order of `pairs` (`split_pairs_by_task`).
     task_pairs: Vec<usize>,
     /// Active contacts per task (`prepare_contacts`), for the schedule.
@@ -108,6 +110,7 @@ impl World {
             new_cache: Vec::new(),
             cache_start: Vec::new(),
             cache_scratch: Vec::new(),
+            slot_domain: Vec::new(),
             task_pairs: Vec::new(),
             task_sizes: Vec::new(),
             wall_scratch: Vec::new(),
