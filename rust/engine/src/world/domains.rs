@@ -211,8 +211,8 @@ mod tests {
             let d = Domains::new(n, fixed);
             d.slot_table(&mut of);
             assert_eq!(of.len(), n);
-            for s in 0..n {
-                assert_eq!(of[s] as usize, d.of_slot(s as u32), "slot {s} of {n}");
+            for (s, &domain) in of.iter().enumerate() {
+                assert_eq!(domain as usize, d.of_slot(s as u32), "slot {s} of {n}");
             }
             for k in 0..=d.count() {
                 let first = d.first_slot(k);
