@@ -43,6 +43,7 @@ pub use criteria::{Criteria, QuadDefinition};
 use criteria::{Sums, Sweep};
 pub use scalar::reference_sweep;
 pub use schedule::Schedule;
+use std::ops::Range;
 
 /// One active contact as the solver sees it.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -190,10 +191,18 @@ fn solve_packed(
             && n >= PARALLEL_MIN_CONTACTS
             && (0..schedule.phases()).any(|ph| schedule.busy_tasks(ph) > 1)
     });
-    let work = |t: usize| task_blocks[t + 1] - task_blocks[t];
     let Some(rho) = settings.chebyshev else {
         return match parallel {
-            Some(pool) => parallel::iterate(pool, n, settings, schedule, &work, &sweep_task, None),
+            Some(pool) => parallel::iterate(
+                pool,
+                n,
+                settings,
+                schedule,
+                task_blocks,
+                bodies_len,
+                &sweep_task,
+                None,
+            ),
             None => criteria::iterate(n, settings, |sweep| {
                 sweep_in_order(schedule, sweep, &sweep_task)
             }),
@@ -214,10 +223,10 @@ fn solve_packed(
         n_bodies: bodies_len,
         iterates: [slot(0), slot(1)],
     };
-    // SAFETY: AVX2 was detected by the caller; the parts of concurrent calls are disjoint, and
+    // SAFETY: AVX2 was detected by the caller; the ranges of concurrent calls are disjoint, and
     // no sweep runs during a pass (barriers on either side in the parallel loop).
-    let pass = |part: usize, parts: usize, slot: usize, omega: Option<f64>| unsafe {
-        accel.run(part, parts, slot, omega)
+    let pass = |blocks: Range<usize>, bodies: Range<usize>, slot: usize, omega: Option<f64>| unsafe {
+        accel.run(blocks, bodies, slot, omega)
     };
     match parallel {
         Some(pool) => parallel::iterate(
@@ -225,7 +234,8 @@ fn solve_packed(
             n,
             settings,
             schedule,
-            &work,
+            task_blocks,
+            bodies_len,
             &sweep_task,
             Some((rho, &pass)),
         ),
@@ -235,7 +245,7 @@ fn solve_packed(
             rho,
             &mut chebyshev::Closures(
                 |sweep| sweep_in_order(schedule, sweep, &sweep_task),
-                |slot, omega| pass(0, 1, slot, omega),
+                |slot, omega| pass(0..blocks_len, 0..bodies_len, slot, omega),
             ),
         ),
     }
@@ -253,16 +263,16 @@ struct AccelPass {
 
 #[cfg(target_arch = "x86_64")]
 impl AccelPass {
-    /// Part `part` of `parts` (contiguous ranges of blocks and bodies): saves the current iterate
-    /// into slot `slot` (`omega` None) or combines it with that slot.
+    /// The blocks `b` and the bodies `v` of the pass: saves the current iterate into slot
+    /// `slot` (`omega` None) or combines it with that slot.
     ///
     /// # Safety
-    /// AVX2 must be available; calls at the same time must be for different parts of one pass,
-    /// and nothing else may touch the blocks' impulses, the bodies or the slot meanwhile.
-    unsafe fn run(&self, part: usize, parts: usize, slot: usize, omega: Option<f64>) {
-        let range = |len: usize| len * part / parts..len * (part + 1) / parts;
-        let (b, v) = (range(self.n_blocks), range(self.n_bodies));
-        let slice = |p: &Shared<blocks::AlignedBody>, r: &std::ops::Range<usize>| unsafe {
+    /// AVX2 must be available; the ranges must be within the blocks and bodies; calls at the
+    /// same time must be for disjoint ranges of one pass, and nothing else may touch the blocks'
+    /// impulses, the bodies or the slot meanwhile.
+    unsafe fn run(&self, b: Range<usize>, v: Range<usize>, slot: usize, omega: Option<f64>) {
+        assert!(b.end <= self.n_blocks && v.end <= self.n_bodies);
+        let slice = |p: &Shared<blocks::AlignedBody>, r: &Range<usize>| unsafe {
             std::slice::from_raw_parts_mut(p.get().add(r.start), r.len())
         };
         let [rn, rt, pv] = &self.iterates[slot];

@@ -15,6 +15,7 @@
 //! cores the waiting threads give their core to the one that is late.
 
 use std::cell::UnsafeCell;
+use std::ops::Range;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Condvar, Mutex};
 
@@ -165,25 +166,52 @@ fn shares(schedule: &Schedule, work: &dyn Fn(usize) -> usize, threads: usize) ->
 }
 
 /// The Chebyshev acceleration of a parallel solve: ρ, and the pass over the iterate,
-/// `pass(part, parts, slot, omega)` over part `part` of `parts` (element-wise, so the parts'
-/// bounds do not change the bits; see `chebyshev::Accelerated`).
-pub(super) type Acceleration<'a> = (f64, &'a (dyn Fn(usize, usize, usize, Option<f64>) + Sync));
+/// `pass(blocks, bodies, slot, omega)` over those ranges of blocks and bodies (element-wise, so
+/// how the pass is cut does not change the bits; see `chebyshev::Accelerated`).
+pub(super) type Acceleration<'a> = (
+    f64,
+    &'a (dyn Fn(Range<usize>, Range<usize>, usize, Option<f64>) + Sync),
+);
 
 /// [`criteria::iterate`] (or [`chebyshev::iterate`] with `accel`) with every sweep spread over
 /// the threads of `pool`. `sweep_task(t, sweep)` sweeps task t and returns its sums; it is
-/// called at the same time only for tasks of one phase. `work(t)` is the task's cost (its block
-/// count), for the sharing.
+/// called at the same time only for tasks of one phase. `task_blocks[t]..task_blocks[t + 1]`
+/// are task t's blocks: their count is its cost, for the sharing, and the blocks are what the
+/// acceleration's pass goes over. `bodies` is the number of bodies.
+#[allow(clippy::too_many_arguments)]
 pub(super) fn iterate(
     pool: &rayon::ThreadPool,
     n: usize,
     settings: &SolverSettings,
     schedule: &Schedule,
-    work: &dyn Fn(usize) -> usize,
+    task_blocks: &[usize],
+    bodies: usize,
     sweep_task: &(dyn Fn(usize, Sweep) -> Sums + Sync),
     accel: Option<Acceleration<'_>>,
 ) -> SolveReport {
     let threads = pool.current_num_threads();
-    let shares = shares(schedule, work, threads);
+    let work = |t: usize| task_blocks[t + 1] - task_blocks[t];
+    let shares = shares(schedule, &work, threads);
+    // Each thread passes over the blocks of its own shares, which it swept last unless another
+    // thread took them over (so they are likely in its cache), and over one contiguous part of
+    // the bodies: bodies are in slot order, and its shares hold about its part of the slots.
+    let pass_ranges: Vec<Vec<Range<usize>>> = (0..threads * usize::from(accel.is_some()))
+        .map(|me| {
+            let mut tasks: Vec<usize> = (0..schedule.phases())
+                .flat_map(|p| shares[p * threads + me].iter().copied())
+                .collect();
+            tasks.sort_unstable();
+            let mut ranges: Vec<Range<usize>> = Vec::new();
+            for t in tasks {
+                let r = task_blocks[t]..task_blocks[t + 1];
+                match ranges.last_mut() {
+                    Some(last) if last.end == r.start => last.end = r.end,
+                    _ => ranges.push(r),
+                }
+            }
+            ranges
+        })
+        .collect();
     let busy_phases: Vec<usize> = (0..schedule.phases())
         .filter(|&p| schedule.busy_tasks(p) > 0)
         .collect();
@@ -243,8 +271,12 @@ pub(super) fn iterate(
             Some((rho, pass)) => {
                 // Each thread passes over its part of the iterate; the barrier keeps the pass
                 // apart from the sweeps on either side.
+                let my_bodies = bodies * me / threads..bodies * (me + 1) / threads;
                 let pass = |slot: usize, omega: Option<f64>| {
-                    pass(me, threads, slot, omega);
+                    for r in &pass_ranges[me] {
+                        pass(r.clone(), 0..0, slot, omega);
+                    }
+                    pass(0..0, my_bodies.clone(), slot, omega);
                     barrier.wait();
                 };
                 chebyshev::iterate(n, settings, rho, &mut chebyshev::Closures(sweep, pass))
