@@ -287,7 +287,7 @@ fn single_disk_in_rotating_drum_rolls_without_slip() {
 
 #[test]
 fn small_drum_rolls_continuously_with_a_steady_surface() {
-    // The quick preset at its faster speed: a 600-disk drum of ~38 d at 20 rpm (tol 1e-3).
+    // The quick preset at its faster speed: a 1040-disk drum of ~50 d at 20 rpm (tol 1e-3).
     let mut config = DrumConfig::preset("quick").unwrap();
     let rpm = 20.0;
     config.drum.rpm = vec![rpm];

@@ -367,7 +367,7 @@ mod tests {
         assert_eq!(paper.steps_per_frame(6.0).unwrap(), 50);
         assert_eq!(paper.steps_per_frame(12.0).unwrap(), 25);
         let quick = DrumConfig::preset("quick").unwrap();
-        assert!(quick.n_grains() > 100 && quick.n_grains() < 1000);
+        assert!(quick.n_grains() > 100 && quick.n_grains() < 2000);
     }
 
     /// paper-lite is the paper campaign with 2 runs per speed, nothing else changed.
