@@ -113,8 +113,19 @@ fn prepared(
     let path = dir.join(name);
     if let Ok(bytes) = std::fs::read(&path) {
         if let Ok(w) = state_file::restore(&bytes) {
-            eprintln!("restored {}", path.display());
-            return w;
+            // A state cached before the mode's drum changed (a preset edited since) is made
+            // again, not measured.
+            let same_drum = w.grains.len() == config.n_grains() as usize
+                && w.drum.as_ref().map(|d| d.radius) == Some(config.drum.radius);
+            if same_drum {
+                eprintln!("restored {}", path.display());
+                return w;
+            }
+            eprintln!(
+                "{} holds another drum ({} grains): made again",
+                path.display(),
+                w.grains.len()
+            );
         }
     }
     let t0 = Instant::now();
