@@ -191,18 +191,17 @@ fn solve_packed(
             && n >= PARALLEL_MIN_CONTACTS
             && (0..schedule.phases()).any(|ph| schedule.busy_tasks(ph) > 1)
     });
+    let problem = parallel::Problem {
+        n,
+        settings,
+        schedule,
+        task_blocks,
+        bodies: bodies_len,
+        sweep_task: &sweep_task,
+    };
     let Some(rho) = settings.chebyshev else {
         return match parallel {
-            Some(pool) => parallel::iterate(
-                pool,
-                n,
-                settings,
-                schedule,
-                task_blocks,
-                bodies_len,
-                &sweep_task,
-                None,
-            ),
+            Some(pool) => parallel::iterate(pool, &problem, None),
             None => criteria::iterate(n, settings, |sweep| {
                 sweep_in_order(schedule, sweep, &sweep_task)
             }),
@@ -229,16 +228,7 @@ fn solve_packed(
         accel.run(blocks, bodies, slot, omega)
     };
     match parallel {
-        Some(pool) => parallel::iterate(
-            pool,
-            n,
-            settings,
-            schedule,
-            task_blocks,
-            bodies_len,
-            &sweep_task,
-            Some((rho, &pass)),
-        ),
+        Some(pool) => parallel::iterate(pool, &problem, Some((rho, &pass))),
         None => chebyshev::iterate(
             n,
             settings,

@@ -173,22 +173,35 @@ pub(super) type Acceleration<'a> = (
     &'a (dyn Fn(Range<usize>, Range<usize>, usize, Option<f64>) + Sync),
 );
 
+/// One contact problem as the parallel loop sees it. `sweep_task(t, sweep)` sweeps task t and
+/// returns its sums; it is called at the same time only for tasks of one phase.
+/// `task_blocks[t]..task_blocks[t + 1]` are task t's blocks: their count is its cost, for the
+/// sharing, and the blocks are what the acceleration's pass goes over. `bodies` is the number of
+/// bodies.
+pub(super) struct Problem<'a> {
+    pub(super) n: usize,
+    pub(super) settings: &'a SolverSettings,
+    pub(super) schedule: &'a Schedule,
+    pub(super) task_blocks: &'a [usize],
+    pub(super) bodies: usize,
+    pub(super) sweep_task: &'a (dyn Fn(usize, Sweep) -> Sums + Sync),
+}
+
 /// [`criteria::iterate`] (or [`chebyshev::iterate`] with `accel`) with every sweep spread over
-/// the threads of `pool`. `sweep_task(t, sweep)` sweeps task t and returns its sums; it is
-/// called at the same time only for tasks of one phase. `task_blocks[t]..task_blocks[t + 1]`
-/// are task t's blocks: their count is its cost, for the sharing, and the blocks are what the
-/// acceleration's pass goes over. `bodies` is the number of bodies.
-#[allow(clippy::too_many_arguments)]
+/// the threads of `pool`.
 pub(super) fn iterate(
     pool: &rayon::ThreadPool,
-    n: usize,
-    settings: &SolverSettings,
-    schedule: &Schedule,
-    task_blocks: &[usize],
-    bodies: usize,
-    sweep_task: &(dyn Fn(usize, Sweep) -> Sums + Sync),
+    problem: &Problem<'_>,
     accel: Option<Acceleration<'_>>,
 ) -> SolveReport {
+    let Problem {
+        n,
+        settings,
+        schedule,
+        task_blocks,
+        bodies,
+        sweep_task,
+    } = *problem;
     let threads = pool.current_num_threads();
     let work = |t: usize| task_blocks[t + 1] - task_blocks[t];
     let shares = shares(schedule, &work, threads);
