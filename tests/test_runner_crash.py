@@ -40,7 +40,10 @@ from drumrheo.sim.runner import run_one
 config, out, seed = json.loads(sys.argv[1]), Path(sys.argv[2]), int(sys.argv[3])
 
 def progress(report):
-    print(json.dumps(report), flush=True)
+    # One write per line: print() writes the text and the newline apart, and a SIGINT between
+    # the two would glue the next line onto this one.
+    sys.stdout.write(json.dumps(report) + "\n")
+    sys.stdout.flush()
 
 try:
     run_one(config, out, 24.0, 0, seed=seed, progress=progress, progress_s=0.0)
