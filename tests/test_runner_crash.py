@@ -42,7 +42,7 @@ config, out, seed = json.loads(sys.argv[1]), Path(sys.argv[2]), int(sys.argv[3])
 def progress(report):
     # One write per line: print() writes the text and the newline apart, and a SIGINT between
     # the two would glue the next line onto this one.
-    sys.stdout.write(json.dumps(report) + "\n")
+    sys.stdout.write(json.dumps(report) + "\\n")
     sys.stdout.flush()
 
 try:
