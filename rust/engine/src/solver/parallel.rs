@@ -2,8 +2,9 @@
 //!
 //! Every thread of the pool runs the same sweep loop in lockstep. In each phase of the
 //! [`Schedule`] a thread sweeps its share of the phase's tasks, takes over the tasks a slower
-//! thread has not started yet ([`Cursor`]), then waits at a barrier for the others; tasks of a phase share no movable body, so nothing a thread writes is read or written
-//! by another before the barrier. A checking sweep leaves each task's `Quad` sums in a shared
+//! thread has not started yet ([`Cursor`]), then waits at a barrier for the others; tasks of a
+//! phase share no movable body, so nothing a thread writes is read or written by another before
+//! the barrier. A checking sweep leaves each task's `Quad` sums in a shared
 //! slot; after the sweep's last barrier every thread adds them with the same rule in task order
 //! ([`sweep_sums`]) and so takes the same decision to stop. The result is bit-identical to the
 //! sequential sweep of the same schedule, whatever the number of threads.
@@ -142,8 +143,8 @@ impl Cursor {
 }
 
 /// Which tasks each thread sweeps first (its share), per phase: the phase's tasks in task order
-/// cut into one contiguous run per thread, of about equal work (block count), each task going to the
-/// thread whose share holds its middle. Contiguous because the world orders tasks in space:
+/// cut into one contiguous run per thread, of about equal work (block count), each task going to
+/// the thread whose share holds its middle. Contiguous because the world orders tasks in space:
 /// a thread keeps the same region of the bed, and the grains it moves in its cache, from sweep
 /// to sweep and phase to phase (a share by size alone was measured 15 % slower on 2 threads
 /// with 16 domains, benchmarks/README.md). Only the speed depends on it.

@@ -125,14 +125,12 @@ impl World {
         let mut task_sizes = std::mem::take(&mut self.task_sizes);
         task_sizes.clear();
         let mut candidates = self.pairs.len() as u32;
-        let (mut first_grain, mut first_pair) = (0usize, 0usize);
+        let mut first_pair = 0usize;
         for t in 0..tasks {
             let before = self.solver_contacts.len();
-            let mut own = first_grain..first_grain;
-            if t < domains.count() {
-                own.end = domains.first_slot(t + 1);
-                first_grain = own.end;
-            }
+            // Domain t's grains; none for a boundary's task (t ≥ D: first_slot(D) is N).
+            let d = domains.count();
+            let own = domains.first_slot(t.min(d))..domains.first_slot((t + 1).min(d));
             let pairs = first_pair..first_pair + self.task_pairs[t];
             first_pair = pairs.end;
             if !self.sweep.walls_last {
