@@ -76,6 +76,9 @@ impl ContactBlock {
 pub struct Workspace {
     pub(super) blocks: Vec<ContactBlock>,
     pub(super) lanes_used: Vec<u8>,
+    /// `pairs[k]`: blocks k and k + 1 are of one task and move disjoint bodies, so the sweep may
+    /// update them together (`avx2::sweep`).
+    pub(super) pairs: Vec<bool>,
     /// Task t of the schedule is `blocks[task_blocks[t]..task_blocks[t + 1]]`.
     pub(super) task_blocks: Vec<usize>,
     /// The bodies, then one zero sink per task.
@@ -122,11 +125,14 @@ impl Workspace {
         schedule.assert_phases_disjoint(contacts, bodies.len(), &mut self.owner);
         self.blocks.clear();
         self.lanes_used.clear();
+        self.pairs.clear();
         self.task_blocks.clear();
         self.task_blocks.push(0);
         for t in 0..schedule.tasks() {
             let sink = (bodies.len() + t) as u32;
+            let first = self.blocks.len();
             self.pack_task(&contacts[schedule.task(t)], bodies, sink);
+            self.pair_blocks(first, bodies.len());
             self.task_blocks.push(self.blocks.len());
         }
         self.bodies.clear();
@@ -176,6 +182,24 @@ impl Workspace {
         if used > 0 {
             self.blocks.push(open);
             self.lanes_used.push(used as u8);
+        }
+    }
+
+    /// `pairs` of the blocks from `first` on (one task's): a block pairs with the next unless
+    /// they share a movable body (index below `movable`; sinks are above).
+    fn pair_blocks(&mut self, first: usize, movable: usize) {
+        let moved = |b: &ContactBlock| {
+            b.i.into_iter()
+                .chain(b.j)
+                .filter(move |&k| (k as usize) < movable)
+        };
+        let task = &self.blocks[first..];
+        self.pairs.extend(
+            task.windows(2)
+                .map(|w| !moved(&w[0]).any(|k| moved(&w[1]).any(|m| m == k))),
+        );
+        if !task.is_empty() {
+            self.pairs.push(false);
         }
     }
 

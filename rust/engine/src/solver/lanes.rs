@@ -81,7 +81,7 @@ impl Lane for f64 {
 }
 
 #[cfg(target_arch = "x86_64")]
-pub(super) use avx2::F64x4;
+pub(super) use avx2::{F64x4, F64x4x2};
 
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
@@ -167,6 +167,89 @@ mod avx2 {
         #[inline(always)]
         fn neg(self) -> Self {
             Self(unsafe { _mm256_xor_pd(self.0, sign_bit()) })
+        }
+    }
+
+    /// Two blocks' lanes side by side: lanes 0–3 are the first block's, 4–7 the second's, in
+    /// contact order. Each operation is the [`F64x4`] one on either half, written one after the
+    /// other, so the two blocks' updates are interleaved instruction by instruction: one block's
+    /// update is a chain of ~70 cycles of latency, longer than the ~25 cycles its instructions
+    /// need, and the out-of-order window (~1 block of instructions) cannot reach far enough
+    /// ahead to overlap two blocks written one after the other.
+    #[derive(Clone, Copy, Debug)]
+    pub(in crate::solver) struct F64x4x2(pub(in crate::solver) F64x4, pub(in crate::solver) F64x4);
+
+    impl Add for F64x4x2 {
+        type Output = Self;
+        #[inline(always)]
+        fn add(self, other: Self) -> Self {
+            Self(self.0 + other.0, self.1 + other.1)
+        }
+    }
+
+    impl Sub for F64x4x2 {
+        type Output = Self;
+        #[inline(always)]
+        fn sub(self, other: Self) -> Self {
+            Self(self.0 - other.0, self.1 - other.1)
+        }
+    }
+
+    impl Mul for F64x4x2 {
+        type Output = Self;
+        #[inline(always)]
+        fn mul(self, other: Self) -> Self {
+            Self(self.0 * other.0, self.1 * other.1)
+        }
+    }
+
+    impl Neg for F64x4x2 {
+        type Output = Self;
+        #[inline(always)]
+        fn neg(self) -> Self {
+            Self(-self.0, -self.1)
+        }
+    }
+
+    impl Lane for F64x4x2 {
+        type Mask = (__m256d, __m256d);
+        type Array = [f64; 8];
+
+        #[inline(always)]
+        fn splat(v: f64) -> Self {
+            Self(F64x4::splat(v), F64x4::splat(v))
+        }
+        #[inline(always)]
+        fn abs(self) -> Self {
+            Self(self.0.abs(), self.1.abs())
+        }
+        #[inline(always)]
+        fn copysign(self, sign: Self) -> Self {
+            Self(self.0.copysign(sign.0), self.1.copysign(sign.1))
+        }
+        #[inline(always)]
+        fn lt(self, other: Self) -> Self::Mask {
+            (self.0.lt(other.0), self.1.lt(other.1))
+        }
+        #[inline(always)]
+        fn gt(self, other: Self) -> Self::Mask {
+            (self.0.gt(other.0), self.1.gt(other.1))
+        }
+        #[inline(always)]
+        fn select(mask: Self::Mask, if_true: Self, if_false: Self) -> Self {
+            Self(
+                F64x4::select(mask.0, if_true.0, if_false.0),
+                F64x4::select(mask.1, if_true.1, if_false.1),
+            )
+        }
+        #[inline(always)]
+        fn masked(self, mask: Self::Mask) -> Self {
+            Self(self.0.masked(mask.0), self.1.masked(mask.1))
+        }
+        #[inline(always)]
+        fn to_array(self) -> [f64; 8] {
+            let (a, b) = (self.0.to_array(), self.1.to_array());
+            [a[0], a[1], a[2], a[3], b[0], b[1], b[2], b[3]]
         }
     }
 

@@ -6,8 +6,9 @@
 //! update reads (frame, lever arms, inverse masses, Delassus diagonal, constant velocity terms,
 //! impulse) and 32-byte body velocity records. [`solve`] packs consecutive contacts into blocks
 //! of four that share no grain ([`blocks`]) and updates a block's four lanes at once with AVX2
-//! ([`avx2`]); [`solve_scalar`] is the portable path ([`scalar`]). Both sweeps call one
-//! contact update ([`update`]) and one local law ([`law`]), written over a lane type
+//! ([`avx2`]), two blocks that share no grain at a time, interleaved; [`solve_scalar`] is the
+//! portable path ([`scalar`]). Both sweeps call one contact update ([`update`]) and one local
+//! law ([`law`]), written over a lane type
 //! ([`lanes`]: `f64`, or four f64 in an AVX2 register), so the blocked sweep computes the
 //! scalar operations in the same order, no fused multiply-add: it is exactly the sequential
 //! Gauss–Seidel sweep of the given order, bit for bit, on any machine. The walls are one extra
@@ -164,6 +165,7 @@ fn solve_packed(
     let Workspace {
         blocks,
         task_blocks,
+        pairs,
         bodies,
         iterates,
         ..
@@ -171,7 +173,7 @@ fn solve_packed(
     let (blocks_len, bodies_len) = (blocks.len(), bodies.len());
     let blocks = Shared(blocks.as_mut_ptr());
     let bodies = Shared(bodies.as_mut_ptr());
-    let task_blocks = &*task_blocks;
+    let (task_blocks, pairs) = (&*task_blocks, &*pairs);
     let sweep_task = |t: usize, Sweep { check, relaxation }: Sweep| {
         let range = task_blocks[t]..task_blocks[t + 1];
         // SAFETY: AVX2 was detected by the caller and `pack` checked every body index. Task t
@@ -179,10 +181,11 @@ fn solve_packed(
         // move disjoint bodies, and each task reads walls from its own sink.
         unsafe {
             let blocks = std::slice::from_raw_parts_mut(blocks.get().add(range.start), range.len());
+            let pairs = &pairs[range];
             if check {
-                avx2::sweep::<true>(blocks, bodies.get(), relaxation, quad)
+                avx2::sweep::<true>(blocks, pairs, bodies.get(), relaxation, quad)
             } else {
-                avx2::sweep::<false>(blocks, bodies.get(), relaxation, quad)
+                avx2::sweep::<false>(blocks, pairs, bodies.get(), relaxation, quad)
             }
         }
     };

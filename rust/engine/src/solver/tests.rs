@@ -245,6 +245,41 @@ fn blocks_keep_contact_order_and_never_share_a_grain() {
     assert!(workspace.blocks.len() > contacts.len() / LANES);
 }
 
+/// Blocks paired for the interleaved update are of one task and move disjoint grains; the
+/// scheduled bed has both paired and lone blocks, so the bit-identity tests above and below go
+/// through both paths of the sweep.
+#[test]
+fn paired_blocks_are_of_one_task_and_share_no_grain() {
+    let (contacts, bodies, schedule) = scheduled_bed(3);
+    let mut workspace = Workspace::default();
+    workspace.pack(&contacts, &bodies, &schedule);
+    let (blocks, pairs) = (&workspace.blocks, &workspace.pairs);
+    assert_eq!(pairs.len(), blocks.len());
+    let moved = |k: usize| -> Vec<u32> {
+        let b = &blocks[k];
+        b.i.iter()
+            .chain(&b.j)
+            .copied()
+            .filter(|&g| (g as usize) < bodies.len())
+            .collect()
+    };
+    let task_of = |k: usize| workspace.task_blocks.partition_point(|&start| start <= k);
+    for k in (0..blocks.len()).filter(|&k| pairs[k]) {
+        assert_eq!(task_of(k), task_of(k + 1), "block {k} paired across tasks");
+        let next = moved(k + 1);
+        assert!(moved(k).iter().all(|g| !next.contains(g)), "block {k}");
+    }
+    let paired = pairs.iter().filter(|&&p| p).count();
+    let clashing = (0..blocks.len() - 1)
+        .filter(|&k| !pairs[k] && task_of(k) == task_of(k + 1))
+        .count();
+    assert!(
+        paired > 0 && clashing > 0,
+        "{paired}, {clashing} of {}",
+        blocks.len()
+    );
+}
+
 /// The `Quad` sums of one checking sweep by hand (docs/physics.md §2.6), both definitions: grain
 /// 0 on the wall, warm-started at r_n = 0.1 and solved to 0.5 (W_nn = 2, ΔU_n = 0.8); grain 1
 /// touching the wall but separating, so it carries no impulse and LMGC90 leaves it out of N.
