@@ -12,10 +12,16 @@
 //! correcting the bodies was measured as costly — 0.7 of a sweep — and no faster to converge.)
 //!
 //! Accelerated, a step is checked at least every 10 sweeps (with the same sweep cap). A check
-//! whose worst criterion is more than 1.5 times the best of the step so far (ρ too large for
+//! whose worst criterion is more than 1.2 times the best of the step so far (ρ too large for
 //! this problem, or the active set changing) restarts the acceleration from plain sweeps with the
-//! gap 1 − ρ grown 1.5 times; so does a stall, `STALL_CHECKS` checks in a row without a new
-//! best (the extrapolation can also settle into a cycle a few times above the tolerance: on the
+//! gap 1 − ρ grown 1.2 times. The plain sweeps after a burst are cheap progress: a burst leaves
+//! high-frequency error that inflates the criterion (a restart's 10 plain sweeps took one step of
+//! the 2 rpm paper drum from 30 to 3.7 times the tolerance, where the burst that did not restart
+//! took its neighbour from 20 to 12). 1.2 and 1.2 rather than the first rule's 1.5 and 1.5:
+//! 8 % fewer sweeps over the paper campaign's three speeds (−11, −12, +4 % at 2, 6, 12 rpm, 400
+//! steps each) and 6 % fewer at LMGC90's settings (benchmarks/README.md, thirteenth session).
+//! A stall restarts too, with the gap grown 1.5 times: `STALL_CHECKS` checks in a row without a
+//! new best (the extrapolation can also settle into a cycle a few times above the tolerance: on the
 //! quick drum at ρ = 0.98 about 2 steps in 10³ ran to the 10⁴-sweep cap at 3–8·tol where plain
 //! NLGS converges in 230 sweeps; 20 checks, not 5 or 10, also kept the drum at LMGC90's settings
 //! at 0 of 100 steps at its 10³ cap, against 2–4 without the rule or with a shorter one). A
@@ -41,9 +47,11 @@ const DELAY: u32 = 10;
 const MAX_CHECK_EVERY: u32 = 10;
 /// A check whose worst criterion exceeds this many times the best of the step so far restarts
 /// the acceleration; smaller rises are the ordinary ups and downs of NLGS's criteria.
-const RESTART_GROWTH: f64 = 1.5;
-/// At a restart the gap 1 − ρ grows by this factor.
-const RESTART_GAP_FACTOR: f64 = 1.5;
+const RESTART_GROWTH: f64 = 1.2;
+/// At a restart after such a rise the gap 1 − ρ grows by this factor...
+const RISE_GAP_FACTOR: f64 = 1.2;
+/// ...and after a stall by this one.
+const STALL_GAP_FACTOR: f64 = 1.5;
 /// Accelerated checks in a row that do not lower the step's best worst criterion before the
 /// acceleration restarts: a stalled extrapolation.
 const STALL_CHECKS: u32 = 20;
@@ -109,7 +117,12 @@ pub(super) fn iterate(
             let stalled = since_best >= STALL_CHECKS && rho >= 0.5;
             if worst > RESTART_GROWTH * best_worst || stalled {
                 k = 0;
-                rho = 1.0 - RESTART_GAP_FACTOR * (1.0 - rho);
+                let gap_factor = if stalled {
+                    STALL_GAP_FACTOR
+                } else {
+                    RISE_GAP_FACTOR
+                };
+                rho = 1.0 - gap_factor * (1.0 - rho);
                 best_worst = worst;
                 since_best = 0;
             }
