@@ -33,7 +33,7 @@
 //!
 //! Memory traffic is the cost: two iterates are kept, and each combination writes x_{k+1} over
 //! x_{k−1} in the same pass that reads it, so an accelerated sweep streams the impulses and
-//! bodies once more; only plain sweeps copy their result. The driver is written once over
+//! bodies once more; a plain sweep copies its result only if a combination will read it. The driver is written once over
 //! [`Accelerated`]; the scalar and the blocked path, on one thread or several (each thread its
 //! part of the pass), do the same element-wise operations, so they give the same bits.
 
@@ -89,14 +89,25 @@ pub(super) fn iterate(
     rho: f64,
     state: &mut impl Accelerated,
 ) -> SolveReport {
-    // Slot m % 2 holds x_m once it exists; before sweep m it still holds x_{m−2}.
-    state.save(0);
+    // Slot m % 2 holds x_m once it exists (or is stale if no combination will read it); before
+    // sweep m it still holds x_{m−2}.
     let (mut omega, mut k, mut m, mut rho) = (1.0, 0u32, 0usize, rho);
     let mut best_worst = f64::INFINITY;
     let mut since_best = 0u32;
     // Checked at least every MAX_CHECK_EVERY sweeps, with the same sweep cap: a burst of
     // accelerated sweeps that goes wrong is caught before it has undone much.
     let every = settings.check_every.clamp(1, MAX_CHECK_EVERY);
+    // Whether sweep `m + 2` combines, as far as is known at sweep m with the acceleration at
+    // sweep k of its run: a combination reads the iterate of two sweeps before, so a plain sweep
+    // saves its result only then. (A restart in between only makes it plainer.) A save that no
+    // combination reads is skipped, 8 of every 10 in the plain sweeps that start a step or
+    // follow a restart.
+    let combines_two_later = |m: usize, k: u32, rho: f64| {
+        rho >= 0.5 && k + 2 > DELAY && !(m + 2).is_multiple_of(every as usize)
+    };
+    if combines_two_later(0, 0, rho) {
+        state.save(0);
+    }
     let settings = &SolverSettings {
         check_every: every,
         max_checks: (settings.check_every.max(1) * settings.max_checks).div_ceil(every),
@@ -138,7 +149,7 @@ pub(super) fn iterate(
         // A checking sweep stays plain, so what is checked is what is returned.
         if omega != 1.0 && !check && m >= 2 {
             state.combine(m % 2, omega);
-        } else {
+        } else if combines_two_later(m, k, rho) {
             state.save(m % 2);
         }
         sums
