@@ -33,9 +33,10 @@
 //!
 //! Memory traffic is the cost: two iterates are kept, and each combination writes x_{k+1} over
 //! x_{k−1} in the same pass that reads it, so an accelerated sweep streams the impulses and
-//! bodies once more; a plain sweep copies its result only if a combination will read it. The driver is written once over
-//! [`Accelerated`]; the scalar and the blocked path, on one thread or several (each thread its
-//! part of the pass), do the same element-wise operations, so they give the same bits.
+//! bodies once more; a plain sweep copies its result only if a combination will read it. The
+//! driver is written once over [`Accelerated`]; the scalar and the blocked path, on one thread
+//! or several (each thread its part of the pass), do the same element-wise operations, so they
+//! give the same bits.
 
 use super::criteria::{self, Sums, Sweep};
 use super::lanes::Lane;
