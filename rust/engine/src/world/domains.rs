@@ -141,20 +141,20 @@ impl World {
     /// task's pairs into the interleaved streams.
     pub(super) fn split_pairs_by_task(&mut self) {
         let domains = self.domains();
-        if domains.count() == 1 {
-            self.task_pairs = vec![self.pairs.len()];
+        let counts = if domains.count() == 1 {
+            vec![self.pairs.len()]
         } else {
             domains.slot_table(&mut self.slot_domain);
             let of = &self.slot_domain;
-            self.task_pairs = sort_by_task(
+            let counts = sort_by_task(
                 &self.pairs,
                 domains.tasks(),
                 |&(i, j)| domains.task_of_pair(of[i as usize], of[j as usize]),
                 &mut self.pair_scratch,
             );
             std::mem::swap(&mut self.pairs, &mut self.pair_scratch);
-        }
-        let counts = std::mem::take(&mut self.task_pairs);
+            counts
+        };
         self.interleave_pairs(&counts);
         self.task_pairs = counts;
     }
