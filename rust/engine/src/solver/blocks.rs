@@ -3,6 +3,7 @@
 //! of a block is one aligned 256-bit load.
 
 use super::schedule::Schedule;
+use super::task_graph::TaskGraph;
 use super::{BodyVel, SolverContact};
 
 /// Contacts per block: one 256-bit vector of f64.
@@ -85,7 +86,8 @@ pub struct Workspace {
     pub(super) bodies: Vec<AlignedBody>,
     /// The Chebyshev acceleration's two iterates (`solver.chebyshev_rho`).
     pub(super) iterates: PackedIterates,
-    owner: Vec<(u32, u32)>,
+    /// Who waits for whom, and who passes over which body ([`TaskGraph`]).
+    pub(super) graph: TaskGraph,
 }
 
 /// The two iterate slots of the Chebyshev acceleration on the packed data: the impulse lanes of
@@ -122,7 +124,7 @@ impl Workspace {
         bodies: &[BodyVel],
         schedule: &Schedule,
     ) {
-        schedule.assert_phases_disjoint(contacts, bodies.len(), &mut self.owner);
+        self.graph.build(contacts, bodies.len(), schedule);
         self.blocks.clear();
         self.lanes_used.clear();
         self.pairs.clear();

@@ -35,6 +35,7 @@ mod law;
 mod parallel;
 mod scalar;
 mod schedule;
+mod task_graph;
 #[cfg(test)]
 mod tests;
 mod update;
@@ -168,17 +169,18 @@ fn solve_packed(
         pairs,
         bodies,
         iterates,
+        graph,
         ..
     } = workspace;
     let (blocks_len, bodies_len) = (blocks.len(), bodies.len());
     let blocks = Shared(blocks.as_mut_ptr());
     let bodies = Shared(bodies.as_mut_ptr());
-    let (task_blocks, pairs) = (&*task_blocks, &*pairs);
+    let (task_blocks, pairs, graph) = (&*task_blocks, &*pairs, &*graph);
     let sweep_task = |t: usize, Sweep { check, relaxation }: Sweep| {
         let range = task_blocks[t]..task_blocks[t + 1];
         // SAFETY: AVX2 was detected by the caller and `pack` checked every body index. Task t
-        // owns its blocks; tasks swept at the same time are of one phase, which `pack` checked
-        // move disjoint bodies, and each task reads walls from its own sink.
+        // owns its blocks; tasks swept at the same time share no movable body (`TaskGraph`),
+        // and each task reads walls from its own sink.
         unsafe {
             let blocks = std::slice::from_raw_parts_mut(blocks.get().add(range.start), range.len());
             let pairs = &pairs[range];
@@ -199,14 +201,14 @@ fn solve_packed(
         settings,
         schedule,
         task_blocks,
-        bodies: bodies_len,
+        graph,
         sweep_task: &sweep_task,
     };
     let Some(rho) = settings.chebyshev else {
         return match parallel {
             Some(pool) => parallel::iterate(pool, &problem, None),
             None => criteria::iterate(n, settings, |sweep| {
-                sweep_in_order(schedule, sweep, &sweep_task)
+                sweep_in_order::<Pass>(schedule, sweep, None, &sweep_task, |_, _| {})
             }),
         };
     };
@@ -225,23 +227,39 @@ fn solve_packed(
         n_bodies: bodies_len,
         iterates: [slot(0), slot(1)],
     };
-    // SAFETY: AVX2 was detected by the caller; the ranges of concurrent calls are disjoint, and
-    // no sweep runs during a pass (barriers on either side in the parallel loop).
-    let pass = |blocks: Range<usize>, bodies: Range<usize>, slot: usize, omega: Option<f64>| unsafe {
-        accel.run(blocks, bodies, slot, omega)
+    // SAFETY: AVX2 was detected by the caller. Task t's pass goes over its own blocks and the
+    // bodies it moves first, right before its sweep: no other task touches them until it has
+    // swept (`TaskGraph`).
+    let pass_task = |t: usize, pass: Pass| unsafe {
+        accel.run(task_blocks[t]..task_blocks[t + 1], 0..0, pass);
+        for bodies in graph.runs(t) {
+            accel.run(0..0, bodies.clone(), pass);
+        }
     };
     match parallel {
-        Some(pool) => parallel::iterate(pool, &problem, Some((rho, &pass))),
-        None => chebyshev::iterate(
-            n,
-            settings,
-            rho,
-            &mut chebyshev::Closures(
-                |sweep| sweep_in_order(schedule, sweep, &sweep_task),
-                |slot, omega| pass(0..blocks_len, 0..bodies_len, slot, omega),
-            ),
-        ),
+        Some(pool) => parallel::iterate(pool, &problem, Some((rho, &pass_task))),
+        None => {
+            // The pass after a sweep is done task by task before the next one.
+            let pending = std::cell::Cell::new(None);
+            chebyshev::iterate(
+                n,
+                settings,
+                rho,
+                &mut chebyshev::Closures(
+                    |sweep| sweep_in_order(schedule, sweep, pending.take(), &sweep_task, pass_task),
+                    |slot, omega| pending.set(Some(Pass { slot, omega })),
+                ),
+            )
+        }
     }
+}
+
+/// The Chebyshev pass after a sweep: save the iterate into slot `slot` (`omega` None), or
+/// combine it with that slot.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Pass {
+    pub(super) slot: usize,
+    pub(super) omega: Option<f64>,
 }
 
 /// The pass over the iterate of the Chebyshev acceleration on the packed data, by parts.
@@ -261,9 +279,9 @@ impl AccelPass {
     ///
     /// # Safety
     /// AVX2 must be available; the ranges must be within the blocks and bodies; calls at the
-    /// same time must be for disjoint ranges of one pass, and nothing else may touch the blocks'
-    /// impulses, the bodies or the slot meanwhile.
-    unsafe fn run(&self, b: Range<usize>, v: Range<usize>, slot: usize, omega: Option<f64>) {
+    /// same time must be for disjoint ranges, and nothing else may touch those blocks'
+    /// impulses, those bodies or their slot entries meanwhile.
+    unsafe fn run(&self, b: Range<usize>, v: Range<usize>, Pass { slot, omega }: Pass) {
         assert!(b.end <= self.n_blocks && v.end <= self.n_bodies);
         let slice = |p: &Shared<blocks::AlignedBody>, r: &Range<usize>| unsafe {
             std::slice::from_raw_parts_mut(p.get().add(r.start), r.len())
@@ -287,15 +305,21 @@ impl AccelPass {
     }
 }
 
-/// One sweep of every task in order, with the sweep's sums by [`criteria::sweep_sums`].
-fn sweep_in_order(
+/// One sweep of every task in order, each task after its part of the previous sweep's pass if
+/// there is one, with the sweep's sums by [`criteria::sweep_sums`].
+fn sweep_in_order<P: Copy>(
     schedule: &Schedule,
     sweep: Sweep,
+    pass: Option<P>,
     mut sweep_task: impl FnMut(usize, Sweep) -> Sums,
+    mut pass_task: impl FnMut(usize, P),
 ) -> Sums {
     // `sweep_sums` takes every item in order, so each task is swept once, in task order; only a
     // checking sweep's sums count.
     criteria::sweep_sums((0..schedule.tasks()).map(|t| {
+        if let Some(pass) = pass {
+            pass_task(t, pass);
+        }
         let s = sweep_task(t, sweep);
         (sweep.check && !schedule.task(t).is_empty(), s)
     }))
@@ -315,14 +339,20 @@ pub fn solve_scalar(
     assert_eq!(schedule.contacts(), contacts.len(), "schedule and contacts");
     let quad = settings.quad;
     let sweep = |contacts: &mut [SolverContact], bodies: &mut [BodyVel], sweep: Sweep| {
-        sweep_in_order(schedule, sweep, |t, Sweep { check, relaxation }| {
-            let task = &mut contacts[schedule.task(t)];
-            if check {
-                scalar::sweep::<true>(task, bodies, relaxation, quad)
-            } else {
-                scalar::sweep::<false>(task, bodies, relaxation, quad)
-            }
-        })
+        sweep_in_order::<()>(
+            schedule,
+            sweep,
+            None,
+            |t, Sweep { check, relaxation }| {
+                let task = &mut contacts[schedule.task(t)];
+                if check {
+                    scalar::sweep::<true>(task, bodies, relaxation, quad)
+                } else {
+                    scalar::sweep::<false>(task, bodies, relaxation, quad)
+                }
+            },
+            |_, _| {},
+        )
     };
     let n = contacts.len();
     match settings.chebyshev {

@@ -9,8 +9,6 @@
 
 use std::ops::Range;
 
-use super::SolverContact;
-
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Schedule {
     /// Task t is `contacts[task_starts[t]..task_starts[t + 1]]`.
@@ -75,46 +73,5 @@ impl Schedule {
     /// Tasks of phase `p` that hold at least one contact.
     pub(super) fn busy_tasks(&self, p: usize) -> usize {
         self.phase(p).filter(|&t| !self.task(t).is_empty()).count()
-    }
-
-    /// Panics unless the tasks cover `contacts` and no movable body is touched by two tasks of
-    /// one phase: the condition under which tasks of a phase may run at once (and the parallel
-    /// sweep is free of data races). `owner` is scratch, one entry per body.
-    pub(super) fn assert_phases_disjoint(
-        &self,
-        contacts: &[SolverContact],
-        bodies: usize,
-        owner: &mut Vec<(u32, u32)>,
-    ) {
-        assert_eq!(
-            self.contacts(),
-            contacts.len(),
-            "the schedule covers {} contacts, the problem has {}",
-            self.contacts(),
-            contacts.len()
-        );
-        owner.clear();
-        owner.resize(bodies, (u32::MAX, u32::MAX));
-        for p in 0..self.phases() {
-            for t in self.phase(p) {
-                for c in &contacts[self.task(t)] {
-                    for (b, moves) in [
-                        (c.i, c.mi != 0.0 || c.ai != 0.0),
-                        (c.j, c.mj != 0.0 || c.aj != 0.0),
-                    ] {
-                        if !moves {
-                            continue;
-                        }
-                        let o = &mut owner[b as usize];
-                        assert!(
-                            o.0 != p as u32 || o.1 == t as u32,
-                            "body {b} is moved by tasks {} and {t} of phase {p}",
-                            o.1
-                        );
-                        *o = (p as u32, t as u32);
-                    }
-                }
-            }
-        }
     }
 }

@@ -416,10 +416,12 @@ fn scheduled_bed(seed: u64) -> (Vec<SolverContact>, Vec<BodyVel>, Schedule) {
 }
 
 /// A schedule of tasks gives the same bits on the scalar path, the blocked path on one thread,
-/// and the blocked path on 2 and 3 threads; and it is in effect (another order, other bits).
+/// and the blocked path on 2, 3 and 5 threads (5 on this machine's 2 cores: threads are
+/// descheduled mid-sweep and the others take over their tasks, several sweeps ahead); and it is
+/// in effect (another order, other bits).
 #[test]
 fn scheduled_solve_is_bit_identical_on_any_thread_count() {
-    let pools: Vec<rayon::ThreadPool> = [2, 3]
+    let pools: Vec<rayon::ThreadPool> = [2, 3, 5]
         .map(|t| {
             rayon::ThreadPoolBuilder::new()
                 .num_threads(t)
@@ -444,7 +446,9 @@ fn scheduled_solve_is_bit_identical_on_any_thread_count() {
         let (mut c0, mut b0) = (contacts.clone(), bodies.clone());
         let scalar = solve_scalar(&mut c0, &mut b0, &schedule, &settings);
         assert!(scalar.sweeps > 3, "{scalar:?}");
-        let runs = [None, Some(&pools[0]), Some(&pools[1])];
+        let runs = [None, Some(&pools[0]), Some(&pools[1])]
+            .into_iter()
+            .chain(std::iter::repeat_n(Some(&pools[2]), 10));
         for pool in runs {
             let (mut c, mut b) = (contacts.clone(), bodies.clone());
             let mut workspace = Workspace::default();
@@ -495,13 +499,18 @@ fn a_schedule_whose_tasks_share_a_grain_is_refused() {
 }
 
 /// The accelerated sweeps give the same bits on the scalar path and on the blocked path on one
-/// or two threads (each thread passes over its part of the iterate).
+/// thread or several (each task passes over its part of the iterate before its next sweep;
+/// 5 threads on 2 cores, repeated, as above).
 #[test]
 fn chebyshev_blocked_solve_is_bit_identical_to_chebyshev_scalar_solve() {
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(2)
-        .build()
-        .unwrap();
+    let pools: Vec<rayon::ThreadPool> = [2, 5]
+        .map(|t| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .unwrap()
+        })
+        .into();
     for (seed, check_every, rho) in [(1, 3, 0.95), (2, 10, 0.99)] {
         let (contacts, bodies, schedule) = scheduled_bed(seed);
         let settings = SolverSettings {
@@ -515,7 +524,10 @@ fn chebyshev_blocked_solve_is_bit_identical_to_chebyshev_scalar_solve() {
         let (mut c0, mut b0) = (contacts.clone(), bodies.clone());
         let scalar = solve_scalar(&mut c0, &mut b0, &schedule, &settings);
         assert!(scalar.sweeps > 2 * check_every, "{scalar:?}");
-        for pool in [None, Some(&pool)] {
+        let runs = [None, Some(&pools[0])]
+            .into_iter()
+            .chain(std::iter::repeat_n(Some(&pools[1]), 10));
+        for pool in runs {
             let (mut c, mut b) = (contacts.clone(), bodies.clone());
             let report = solve(
                 &mut c,
