@@ -82,7 +82,7 @@ pub struct Workspace {
     pub(super) pairs: Vec<bool>,
     /// Task t of the schedule is `blocks[task_blocks[t]..task_blocks[t + 1]]`.
     pub(super) task_blocks: Vec<usize>,
-    /// The bodies, then one zero sink per task.
+    /// The bodies, then one zero sink per task, each followed by an unused record.
     pub(super) bodies: Vec<AlignedBody>,
     /// The Chebyshev acceleration's two iterates (`solver.chebyshev_rho`).
     pub(super) iterates: PackedIterates,
@@ -114,10 +114,12 @@ impl Workspace {
     /// Deals each task's contacts into blocks in their given order: a contact that shares a
     /// movable body with the open block closes it. Bodies of zero inverse mass and inertia (the
     /// walls) must be at rest (their motion is in `u_const`): an update never changes them, so
-    /// every lane of task t reads them from the task's own zero sink, slot `bodies.len() + t`,
+    /// every lane of task t reads them from the task's own zero sink, slot `bodies.len() + 2t`,
     /// which is also where unused lanes point. Tasks that run at once then write disjoint
-    /// memory. Panics if the schedule does not fit the contacts or lets two tasks of a phase
-    /// move one body.
+    /// memory, and their sinks lie a cache line apart (two records of 32 bytes): every partly
+    /// filled block writes +0 to its sink, and sinks sharing lines made the solve of the paper
+    /// drum on 2 threads 18 % slower (benchmarks/README.md, fourteenth session). Panics if the
+    /// schedule does not fit the contacts or lets two tasks of a phase move one body.
     pub(super) fn pack(
         &mut self,
         contacts: &[SolverContact],
@@ -131,7 +133,7 @@ impl Workspace {
         self.task_blocks.clear();
         self.task_blocks.push(0);
         for t in 0..schedule.tasks() {
-            let sink = (bodies.len() + t) as u32;
+            let sink = (bodies.len() + 2 * t) as u32;
             let first = self.blocks.len();
             self.pack_task(&contacts[schedule.task(t)], bodies, sink);
             self.pair_blocks(first, bodies.len());
@@ -140,7 +142,7 @@ impl Workspace {
         self.bodies.clear();
         self.bodies.extend(bodies.iter().map(|&b| AlignedBody(b)));
         self.bodies
-            .extend((0..schedule.tasks()).map(|_| AlignedBody::default()));
+            .extend((0..2 * schedule.tasks()).map(|_| AlignedBody::default()));
     }
 
     fn pack_task(&mut self, contacts: &[SolverContact], bodies: &[BodyVel], sink: u32) {
