@@ -286,6 +286,7 @@ fn main() {
         let mut no_impulse = 0u64;
         let times_before = *w.stage_times();
         let solve_before = times_before.solve;
+        let searches_before = w.neighbour_searches();
         // Contacts per phase of the schedule, summed over the steps.
         let mut phase_contacts: Vec<f64> = Vec::new();
         let mut t0 = Instant::now();
@@ -398,6 +399,10 @@ fn main() {
             shares.join(" / ")
         );
         println!("unconverged steps                 : {unconverged} of {steps}");
+        println!(
+            "steps with a grid search          : {} of {steps} (the others filter the neighbour list)",
+            w.neighbour_searches() - searches_before
+        );
         println!("overlap % d mean / p99 / max      : {mean_ov:.3} / {p99:.3} / {max_ov:.3}");
         println!(
             "  at end of step, every pair      : {end_mean:.3} / {end_p99:.3} / {end_max:.3} \

@@ -1,4 +1,6 @@
-//! Broad phase: a uniform cell grid, rebuilt every step by counting sort.
+//! Broad phase: a uniform cell grid, rebuilt every step by counting sort, and a list of the
+//! pairs within the alert distance plus a skin ([`NeighbourList`]) that spares the grid search
+//! on most steps.
 //!
 //! The cell side is at least 2 r_max + alert, so every pair closer than the alert distance sits
 //! in the same or a neighbouring cell. Candidate pairs come out sorted by (i, j) slot (the world
@@ -99,6 +101,20 @@ impl CellGrid {
         cy * self.nx + cx
     }
 
+    /// Calls `f` with every slot in the cell of (x, y) and its neighbours.
+    fn for_each_near(&self, x: f64, y: f64, mut f: impl FnMut(u32)) {
+        let (cx, cy) = self.cell_coords(x, y);
+        for gy in cy.saturating_sub(1)..=(cy + 1).min(self.ny - 1) {
+            for gx in cx.saturating_sub(1)..=(cx + 1).min(self.nx - 1) {
+                let c = gy * self.nx + gx;
+                for &j in &self.slots[self.cell_start[c] as usize..self.cell_start[c + 1] as usize]
+                {
+                    f(j);
+                }
+            }
+        }
+    }
+
     /// Pairs (i, j), i < j, whose gap is below `alert`, sorted by (i, j). `threads > 1` splits
     /// the grains into chunks; the output does not depend on it.
     pub fn candidate_pairs(
@@ -157,6 +173,180 @@ impl CellGrid {
     }
 }
 
+/// Skin of the [`NeighbourList`], in grain diameters (of the largest grain): its pairs reach
+/// `alert + skin`. With 0.4 and a rebuild once a third of the grains have escaped, the paper
+/// drum rebuilds 1–6 times in 100 steps at 2–12 rpm; with 0.2 and one in 16, 17–50 times.
+pub const SKIN_DIAMETERS: f64 = 0.4;
+
+/// A grain that has moved this fraction of the skin since the list was built has escaped it:
+/// two grains that each moved less than half the skin (less a margin far above rounding) cannot
+/// have come from beyond `alert + skin` to within `alert`.
+const ESCAPE_AT: f64 = 0.45;
+
+/// The list is rebuilt once more than one grain in this many has escaped it: an escaped grain
+/// costs a search of its 9 cells, a rebuild a search of all.
+const REBUILD_ESCAPED_PER: usize = 3;
+
+/// The pairs within `alert + skin` of the positions it was built from, and those positions. Its
+/// `candidate_pairs` are exactly [`CellGrid::candidate_pairs`]' for the same positions (the same
+/// test on the same numbers, in the same (i, j) order), found by filtering the list, plus a grid
+/// search around the grains that have moved too far since it was built (a flowing drum always
+/// has some: a rebuild whenever any grain moved a tenth of a diameter came every step or two).
+/// A full search cost ~7 % of a step of the slowly rolling paper drum; the detection stage went
+/// from 1.5 to 0.8 ms a step there (benchmarks/README.md, fourteenth session).
+#[derive(Debug, Default, Clone)]
+pub struct NeighbourList {
+    grid: CellGrid,
+    pairs: Vec<(u32, u32)>,
+    x: Vec<f64>,
+    y: Vec<f64>,
+    radius: Vec<f64>,
+    alert: f64,
+    skin: f64,
+    /// The angle `turned` at the build.
+    turned: f64,
+    rebuilds: u64,
+    /// Scratch: the grains that escaped, a flag per grain, and the pairs found around them.
+    escaped: Vec<u32>,
+    is_escaped: Vec<bool>,
+    found: Vec<(u32, u32)>,
+}
+
+/// The candidate test of `CellGrid::candidate_pairs`, operation for operation, for i < j.
+#[inline(always)]
+fn within(x: &[f64], y: &[f64], radius: &[f64], alert: f64, i: usize, j: usize) -> bool {
+    let (dx, dy) = (x[i] - x[j], y[i] - y[j]);
+    let reach = radius[i] + radius[j] + alert;
+    dx * dx + dy * dy < reach * reach
+}
+
+impl NeighbourList {
+    /// Times the list was built by a full grid search.
+    pub fn rebuilds(&self) -> u64 {
+        self.rebuilds
+    }
+
+    /// Pairs (i, j), i < j, whose gap is below `alert`, sorted by (i, j), into `out`. `grid`
+    /// holds these positions with cells of at least 2 r_max + alert; `skin` is the list's
+    /// margin; `parallel` as for [`CellGrid::candidate_pairs`] (call inside the pool).
+    ///
+    /// `turned` is an angle (rad) by which the bed has turned about the origin, as a drum's
+    /// axis turns it: a grain has moved as far as it is from its position at the build turned
+    /// by the angle since. Distances do not change under a rotation, so the list holds whatever
+    /// the angle (a wrong one only makes more grains escape); with the drum's, only the flowing
+    /// layer does, not the whole turning bed.
+    #[allow(clippy::too_many_arguments)]
+    pub fn candidate_pairs(
+        &mut self,
+        grid: &CellGrid,
+        x: &[f64],
+        y: &[f64],
+        radius: &[f64],
+        max_radius: f64,
+        alert: f64,
+        skin: f64,
+        turned: f64,
+        parallel: bool,
+        out: &mut Vec<(u32, u32)>,
+    ) {
+        if !self.find_escaped(x, y, radius, alert, skin, turned) {
+            self.grid.build(x, y, 2.0 * max_radius + alert + skin);
+            self.grid
+                .candidate_pairs(x, y, radius, alert + skin, parallel, &mut self.pairs);
+            self.x.clear();
+            self.x.extend_from_slice(x);
+            self.y.clear();
+            self.y.extend_from_slice(y);
+            self.radius.clear();
+            self.radius.extend_from_slice(radius);
+            (self.alert, self.skin, self.turned) = (alert, skin, turned);
+            self.rebuilds += 1;
+            self.escaped.clear();
+        }
+        out.clear();
+        if self.escaped.is_empty() {
+            out.extend(
+                self.pairs
+                    .iter()
+                    .copied()
+                    .filter(|&(i, j)| within(x, y, radius, alert, i as usize, j as usize)),
+            );
+            return;
+        }
+        // The escaped grains' pairs, from this step's grid; a pair of two escaped grains is
+        // taken from its lower end.
+        let flag = &mut self.is_escaped;
+        flag.clear();
+        flag.resize(x.len(), false);
+        for &e in &self.escaped {
+            flag[e as usize] = true;
+        }
+        self.found.clear();
+        for &e in &self.escaped {
+            let e = e as usize;
+            grid.for_each_near(x[e], y[e], |j| {
+                let j = j as usize;
+                if j != e && !(flag[j] && j < e) {
+                    let (i, j) = (e.min(j), e.max(j));
+                    if within(x, y, radius, alert, i, j) {
+                        self.found.push((i as u32, j as u32));
+                    }
+                }
+            });
+        }
+        self.found.sort_unstable();
+        // Merge with the list's pairs of grains that did not escape: both sorted, disjoint.
+        let mut found = self.found.iter().copied().peekable();
+        for &(i, j) in &self.pairs {
+            if flag[i as usize] || flag[j as usize] {
+                continue;
+            }
+            if within(x, y, radius, alert, i as usize, j as usize) {
+                while let Some(f) = found.next_if(|&f| f < (i, j)) {
+                    out.push(f);
+                }
+                out.push((i, j));
+            }
+        }
+        out.extend(found);
+    }
+
+    /// Fills `escaped` with the grains that moved too far since the list was built; false if
+    /// the list cannot serve: other grains, radii or alert, another skin, too many escaped, or
+    /// positions that are not finite (then the full search does what it would have done).
+    fn find_escaped(
+        &mut self,
+        x: &[f64],
+        y: &[f64],
+        radius: &[f64],
+        alert: f64,
+        skin: f64,
+        turned: f64,
+    ) -> bool {
+        if x.len() != self.x.len()
+            || self.alert != alert
+            || self.skin != skin
+            || radius != self.radius.as_slice()
+        {
+            return false;
+        }
+        let limit = (ESCAPE_AT * skin).powi(2);
+        let (sin, cos) = (turned - self.turned).sin_cos();
+        self.escaped.clear();
+        for (k, ((x, y), (x0, y0))) in x.iter().zip(y).zip(self.x.iter().zip(&self.y)).enumerate() {
+            let (dx, dy) = (x - (cos * x0 - sin * y0), y - (sin * x0 + cos * y0));
+            let moved = dx * dx + dy * dy;
+            if !moved.is_finite() {
+                return false;
+            }
+            if moved > limit {
+                self.escaped.push(k as u32);
+            }
+        }
+        self.escaped.len() * REBUILD_ESCAPED_PER <= x.len()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -195,5 +385,87 @@ mod tests {
         assert!(brute.len() > 2000, "{}", brute.len());
         assert_eq!(serial, brute);
         assert_eq!(parallel, brute);
+    }
+
+    /// Over steps of a rigid turn of the bed about the origin, small random motion and a few
+    /// grains jumping far, and a change of radius, the list gives exactly the grid search's
+    /// pairs, told the turn or not; told it, it is rebuilt only now and then.
+    #[test]
+    fn the_neighbour_list_gives_the_grid_search_pairs() {
+        let (mut x, mut y, mut r) = (Vec::new(), Vec::new(), Vec::new());
+        let mut rnd = crate::test_rng::uniform(777);
+        for k in 0..2000 {
+            x.push((k % 50) as f64 * 1.0e-3 + rnd() * 0.3e-3);
+            y.push((k / 50) as f64 * 1.0e-3 + rnd() * 0.3e-3);
+            r.push(0.45e-3 + 0.05e-3 * rnd());
+        }
+        let alert = 0.05e-3;
+        let max_r = 0.5e-3;
+        let skin = SKIN_DIAMETERS * 2.0 * max_r;
+        // 5 mrad a step moves the far grains 0.3 mm, more than the 0.18 mm that escapes.
+        let turn = 5.0e-3f64;
+        let mut grid = CellGrid::default();
+        let (mut told, mut untold) = (NeighbourList::default(), NeighbourList::default());
+        let (mut searched, mut listed) = (Vec::new(), Vec::new());
+        let mut escaped_steps = 0;
+        for step in 0..60 {
+            let (sin, cos) = turn.sin_cos();
+            for k in 0..x.len() {
+                (x[k], y[k]) = (cos * x[k] - sin * y[k], sin * x[k] + cos * y[k]);
+                x[k] += (rnd() - 0.5) * 0.02e-3;
+                y[k] += (rnd() - 0.5) * 0.02e-3;
+            }
+            // Some grains fly: more than half the skin in one step.
+            for _ in 0..20 {
+                let k = (rnd() * x.len() as f64) as usize;
+                x[k] += 0.3e-3 * (rnd() - 0.5);
+                y[k] -= 0.4e-3;
+            }
+            if step == 50 {
+                r[7] *= 1.1;
+            }
+            grid.build(&x, &y, 2.0 * max_r + alert);
+            grid.candidate_pairs(&x, &y, &r, alert, false, &mut searched);
+            let turned = turn * (step + 1) as f64;
+            for (list, turned) in [(&mut told, turned), (&mut untold, 0.0)] {
+                let parallel = step % 2 == 0;
+                list.candidate_pairs(
+                    &grid,
+                    &x,
+                    &y,
+                    &r,
+                    max_r,
+                    alert,
+                    skin,
+                    turned,
+                    parallel,
+                    &mut listed,
+                );
+                assert_eq!(listed, searched, "step {step}");
+            }
+            escaped_steps += usize::from(!told.escaped.is_empty());
+        }
+        assert!(searched.len() > 1000, "{}", searched.len());
+        assert!(escaped_steps > 30, "{escaped_steps}");
+        assert!((3..20).contains(&told.rebuilds()), "{}", told.rebuilds());
+        assert!(untold.rebuilds() > 40, "{}", untold.rebuilds());
+        // Positions that are not finite: the full search, whose pairs skip the grain.
+        x[3] = f64::NAN;
+        grid.build(&x, &y, 2.0 * max_r + alert);
+        grid.candidate_pairs(&x, &y, &r, alert, false, &mut searched);
+        let before = told.rebuilds();
+        told.candidate_pairs(
+            &grid,
+            &x,
+            &y,
+            &r,
+            max_r,
+            alert,
+            skin,
+            0.12,
+            false,
+            &mut listed,
+        );
+        assert_eq!((listed == searched, told.rebuilds()), (true, before + 1));
     }
 }

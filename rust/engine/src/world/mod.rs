@@ -17,7 +17,7 @@ mod domains;
 
 use std::time::Instant;
 
-use crate::broad_phase::CellGrid;
+use crate::broad_phase::{CellGrid, NeighbourList, SKIN_DIAMETERS};
 use crate::grains::GrainSet;
 use crate::solver::{self, BodyVel, Criteria, Schedule, SolverContact};
 use crate::walls::{Drum, Partner, Segment};
@@ -46,6 +46,9 @@ pub struct World {
     sweep: SweepOptions,
     bodies: Vec<BodyVel>,
     grid: CellGrid,
+    neighbours: NeighbourList,
+    /// Σ ω dt over the steps: the drum's turn, for `neighbours`.
+    drum_turned: f64,
     pairs: Vec<(u32, u32)>,
     pair_scratch: Vec<(u32, u32)>,
     pub(crate) x_pred: Vec<f64>,
@@ -102,6 +105,8 @@ impl World {
             sweep: SweepOptions::default(),
             bodies: Vec::new(),
             grid: CellGrid::default(),
+            neighbours: NeighbourList::default(),
+            drum_turned: 0.0,
             pairs: Vec::new(),
             pair_scratch: Vec::new(),
             x_pred: Vec::new(),
@@ -169,6 +174,11 @@ impl World {
 
     pub fn stage_times(&self) -> &StageTimes {
         &self.times
+    }
+
+    /// Steps whose candidate pairs came from a grid search rather than the neighbour list.
+    pub fn neighbour_searches(&self) -> u64 {
+        self.neighbours.rebuilds()
     }
 
     pub fn unconverged_steps(&self) -> u64 {
@@ -266,9 +276,17 @@ impl World {
     }
 
     fn detect(&mut self) {
-        let cell = 2.0 * self.grains.max_radius() + self.params.alert;
+        let max_radius = self.grains.max_radius();
+        // The grid of this step's positions orders the slots at a re-sort (`resort_if_due`);
+        // the pairs come from the neighbour list, the same pairs a search of it would give.
+        let cell = 2.0 * max_radius + self.params.alert;
         self.grid.build(&self.x_pred, &self.y_pred, cell);
-        let (grid, x, y, r, alert, pairs) = (
+        let skin = SKIN_DIAMETERS * 2.0 * max_radius;
+        // The angle the drum has turned through, as far as the list needs it (any will do).
+        self.drum_turned += self.drum.map_or(0.0, |d| d.omega) * self.params.dt;
+        let turned = self.drum_turned;
+        let (list, grid, x, y, r, alert, pairs) = (
+            &mut self.neighbours,
             &self.grid,
             &self.x_pred,
             &self.y_pred,
@@ -277,8 +295,12 @@ impl World {
             &mut self.pairs,
         );
         match &self.pool {
-            Some(pool) => pool.install(|| grid.candidate_pairs(x, y, r, alert, true, pairs)),
-            None => grid.candidate_pairs(x, y, r, alert, false, pairs),
+            Some(pool) => pool.install(|| {
+                list.candidate_pairs(grid, x, y, r, max_radius, alert, skin, turned, true, pairs)
+            }),
+            None => {
+                list.candidate_pairs(grid, x, y, r, max_radius, alert, skin, turned, false, pairs)
+            }
         }
         self.order_pairs();
         self.split_pairs_by_task();
