@@ -399,14 +399,24 @@ mod tests {
             y.push((k / 50) as f64 * 1.0e-3 + rnd() * 0.3e-3);
             r.push(0.45e-3 + 0.05e-3 * rnd());
         }
-        let alert = 0.05e-3;
-        let max_r = 0.5e-3;
-        let skin = SKIN_DIAMETERS * 2.0 * max_r;
+        let (alert, max_r) = (0.05e-3, 0.5e-3);
+        let list_pairs = |list: &mut NeighbourList,
+                          grid: &CellGrid,
+                          [x, y, r]: [&[f64]; 3],
+                          turned: f64,
+                          parallel: bool| {
+            let skin = SKIN_DIAMETERS * 2.0 * max_r;
+            let mut out = Vec::new();
+            list.candidate_pairs(
+                grid, x, y, r, max_r, alert, skin, turned, parallel, &mut out,
+            );
+            out
+        };
         // 5 mrad a step moves the far grains 0.3 mm, more than the 0.18 mm that escapes.
         let turn = 5.0e-3f64;
         let mut grid = CellGrid::default();
         let (mut told, mut untold) = (NeighbourList::default(), NeighbourList::default());
-        let (mut searched, mut listed) = (Vec::new(), Vec::new());
+        let mut searched = Vec::new();
         let mut escaped_steps = 0;
         for step in 0..60 {
             let (sin, cos) = turn.sin_cos();
@@ -428,19 +438,7 @@ mod tests {
             grid.candidate_pairs(&x, &y, &r, alert, false, &mut searched);
             let turned = turn * (step + 1) as f64;
             for (list, turned) in [(&mut told, turned), (&mut untold, 0.0)] {
-                let parallel = step % 2 == 0;
-                list.candidate_pairs(
-                    &grid,
-                    &x,
-                    &y,
-                    &r,
-                    max_r,
-                    alert,
-                    skin,
-                    turned,
-                    parallel,
-                    &mut listed,
-                );
+                let listed = list_pairs(list, &grid, [&x, &y, &r], turned, step % 2 == 0);
                 assert_eq!(listed, searched, "step {step}");
             }
             escaped_steps += usize::from(!told.escaped.is_empty());
@@ -454,18 +452,7 @@ mod tests {
         grid.build(&x, &y, 2.0 * max_r + alert);
         grid.candidate_pairs(&x, &y, &r, alert, false, &mut searched);
         let before = told.rebuilds();
-        told.candidate_pairs(
-            &grid,
-            &x,
-            &y,
-            &r,
-            max_r,
-            alert,
-            skin,
-            0.12,
-            false,
-            &mut listed,
-        );
+        let listed = list_pairs(&mut told, &grid, [&x, &y, &r], 0.12, false);
         assert_eq!((listed == searched, told.rebuilds()), (true, before + 1));
     }
 }

@@ -415,20 +415,25 @@ fn scheduled_bed(seed: u64) -> (Vec<SolverContact>, Vec<BodyVel>, Schedule) {
     (sorted, bodies, schedule)
 }
 
+fn pools(threads: &[usize]) -> Vec<rayon::ThreadPool> {
+    threads
+        .iter()
+        .map(|&t| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .unwrap()
+        })
+        .collect()
+}
+
 /// A schedule of tasks gives the same bits on the scalar path, the blocked path on one thread,
 /// and the blocked path on 2, 3 and 5 threads (5 on this machine's 2 cores: threads are
 /// descheduled mid-sweep and the others take over their tasks, several sweeps ahead); and it is
 /// in effect (another order, other bits).
 #[test]
 fn scheduled_solve_is_bit_identical_on_any_thread_count() {
-    let pools: Vec<rayon::ThreadPool> = [2, 3, 5]
-        .map(|t| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(t)
-                .build()
-                .unwrap()
-        })
-        .into();
+    let pools = pools(&[2, 3, 5]);
     for (seed, check_every, quad) in [
         (1, 1, QuadDefinition::AfterSolve),
         (2, 3, QuadDefinition::Lmgc90),
@@ -503,14 +508,7 @@ fn a_schedule_whose_tasks_share_a_grain_is_refused() {
 /// 5 threads on 2 cores, repeated, as above).
 #[test]
 fn chebyshev_blocked_solve_is_bit_identical_to_chebyshev_scalar_solve() {
-    let pools: Vec<rayon::ThreadPool> = [2, 5]
-        .map(|t| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(t)
-                .build()
-                .unwrap()
-        })
-        .into();
+    let pools = pools(&[2, 5]);
     for (seed, check_every, rho) in [(1, 3, 0.95), (2, 10, 0.99)] {
         let (contacts, bodies, schedule) = scheduled_bed(seed);
         let settings = SolverSettings {
