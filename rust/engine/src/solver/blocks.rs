@@ -120,13 +120,34 @@ impl Workspace {
     /// filled block writes +0 to its sink, and sinks sharing lines made the solve of the paper
     /// drum on 2 threads 18 % slower (benchmarks/README.md, fourteenth session). Panics if the
     /// schedule does not fit the contacts or lets two tasks of a phase move one body.
+    ///
+    /// With a `pool`, the task graph is built on another of its threads meanwhile (it reads only
+    /// the contacts: 0.17 ms of the paper drum's step, 1 % of it on 2 threads).
     pub(super) fn pack(
         &mut self,
         contacts: &[SolverContact],
         bodies: &[BodyVel],
         schedule: &Schedule,
+        pool: Option<&rayon::ThreadPool>,
     ) {
-        self.graph.build(contacts, bodies.len(), schedule);
+        let mut graph = std::mem::take(&mut self.graph);
+        let build = |graph: &mut TaskGraph| graph.build(contacts, bodies.len(), schedule);
+        match pool {
+            Some(pool) => {
+                pool.join(
+                    || build(&mut graph),
+                    || self.pack_blocks(contacts, bodies, schedule),
+                );
+            }
+            None => {
+                build(&mut graph);
+                self.pack_blocks(contacts, bodies, schedule);
+            }
+        }
+        self.graph = graph;
+    }
+
+    fn pack_blocks(&mut self, contacts: &[SolverContact], bodies: &[BodyVel], schedule: &Schedule) {
         self.blocks.clear();
         self.lanes_used.clear();
         self.pairs.clear();

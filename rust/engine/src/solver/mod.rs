@@ -128,7 +128,7 @@ pub fn solve(
     }
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
-        workspace.pack(contacts, bodies, schedule);
+        workspace.pack(contacts, bodies, schedule, pool);
         let report = solve_packed(workspace, contacts.len(), schedule, settings, pool);
         workspace.unpack(contacts, bodies);
         return report;

@@ -216,7 +216,7 @@ fn blocked_solve_is_bit_identical_to_scalar_solve() {
 fn blocks_keep_contact_order_and_never_share_a_grain() {
     let (contacts, bodies) = random_bed(40, 200, 7);
     let mut workspace = Workspace::default();
-    workspace.pack(&contacts, &bodies, &Schedule::single(contacts.len()));
+    workspace.pack(&contacts, &bodies, &Schedule::single(contacts.len()), None);
     let wall = 40;
     let mut k = 0;
     for (block, &used) in workspace.blocks.iter().zip(&workspace.lanes_used) {
@@ -252,7 +252,7 @@ fn blocks_keep_contact_order_and_never_share_a_grain() {
 fn paired_blocks_are_of_one_task_and_share_no_grain() {
     let (contacts, bodies, schedule) = scheduled_bed(3);
     let mut workspace = Workspace::default();
-    workspace.pack(&contacts, &bodies, &schedule);
+    workspace.pack(&contacts, &bodies, &schedule, None);
     let (blocks, pairs) = (&workspace.blocks, &workspace.pairs);
     assert_eq!(pairs.len(), blocks.len());
     let moved = |k: usize| -> Vec<u32> {
