@@ -344,14 +344,36 @@ def test_a_codec_the_kernel_lacks_is_one_line_naming_it(tmp_path: Path, codec: s
     assert "\n" not in str(err.value)
 
 
+def test_an_unknown_codec_in_the_footer_is_one_line_naming_the_file(tmp_path: Path) -> None:
+    """A footer whose column chunk names codec 8 (none such; a flipped bit does it): pyarrow
+    reads the footer but its accessor of the codec aborts the process (an uncaught C++
+    exception), so the codecs are read by the kernel's parquet crate, which refuses it."""
+    path = tmp_path / "codec8.parquet"
+    pq.write_table(pa.table({"x": pa.array([1.0, 2.0], pa.float64())}), path,
+                   compression="none")
+    data = bytearray(path.read_bytes())
+    footer = int.from_bytes(data[-8:-4], "little")
+    # Thrift compact: path_in_schema ["x"] (list header 0x19, one binary 0x18, 0x01 "x"), then
+    # codec, field 4 as i32 (0x15) = UNCOMPRESSED (zigzag 0x00); zigzag 0x10 is codec 8.
+    at = data.find(b"\x19\x18\x01x\x15\x00", len(data) - 8 - footer)
+    assert at > 0
+    data[at + 5] = 0x10
+    path.write_bytes(data)
+    assert pq.read_metadata(path).num_columns == 1  # pyarrow still reads the footer
+    for call in (lambda: foreign_codecs(path), lambda: kernel_readable([path]).__enter__()):
+        with pytest.raises(DatasetError, match=r"codec8\.parquet: .*CompressionCodec 8") as err:
+            call()
+        assert "\n" not in str(err.value)
+
+
 def test_the_copy_keeps_row_groups_and_metadata(tmp_path: Path) -> None:
     table = _grains_table(20_000).replace_schema_metadata({"drumrheo": '{"run": 4}'})
     path = tmp_path / "brotli.parquet"
     pq.write_table(table, path, compression="brotli", row_group_size=7000)
     before = path.read_bytes()
     with kernel_readable([path]) as [copy]:
-        assert foreign_codecs(pq.read_metadata(path)) == {"BROTLI"}
-        assert not foreign_codecs(pq.read_metadata(copy))
+        assert foreign_codecs(path) == {"BROTLI"}
+        assert not foreign_codecs(copy)
         src, dst = pq.ParquetFile(path), pq.ParquetFile(copy)
         assert [dst.metadata.row_group(g).num_rows for g in range(dst.num_row_groups)] == [
             7000, 7000, 6000]

@@ -100,6 +100,7 @@ def checkpoint_progress(path: str | os.PathLike[str]) -> dict[str, Any]: ...
 # Both return numpy arrays by name, and "timing": {"decode_s", "kernel_s", "items"} (CPU seconds
 # reading and decoding Parquet, in the row kernel; work items).
 
+def column_codecs(path: str | os.PathLike[str]) -> list[str]: ...
 def surface_sums(
     paths: Sequence[str | os.PathLike[str]],
     runs: Sequence[int],

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 
+from drumrheo import _core
 from drumrheo.data.footers import Footers
 from drumrheo.data.schemas import grains_parquet_options
 
@@ -27,13 +28,12 @@ from drumrheo.data.schemas import grains_parquet_options
 KERNEL_CODECS = frozenset({"UNCOMPRESSED", "SNAPPY", "ZSTD"})
 
 
-def foreign_codecs(md: pq.FileMetaData) -> set[str]:
-    """The codecs of a file's column chunks that the compiled kernel cannot decompress."""
-    return {
-        md.row_group(g).column(c).compression
-        for g in range(md.num_row_groups)
-        for c in range(md.num_columns)
-    } - KERNEL_CODECS
+def foreign_codecs(path: Path) -> set[str]:
+    """The codecs of a file's column chunks that the compiled kernel cannot decompress;
+    DatasetError naming the file if its footer cannot be read. Read by the kernel's own parquet
+    crate: pyarrow's accessor of a chunk's codec aborts the process on a value it does not know
+    (a flipped bit in the footer), its C++ exception uncaught."""
+    return set(_core.column_codecs(path)) - KERNEL_CODECS
 
 
 def recode(src: Path, dst: Path, footers: Footers) -> None:
@@ -53,7 +53,7 @@ def kernel_readable(paths: Sequence[Path], footers: Footers | None = None
     """``paths`` with each file the kernel cannot decompress replaced by a copy it can, in a
     temporary directory that lives as long as the context."""
     footers = footers if footers is not None else Footers()
-    foreign = [p for p in paths if foreign_codecs(footers.metadata(p))]
+    foreign = [p for p in paths if foreign_codecs(p)]
     if not foreign:
         yield list(paths)
         return

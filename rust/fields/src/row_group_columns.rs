@@ -299,6 +299,35 @@ impl ProjectedFile {
     }
 }
 
+/// The codec of every column chunk of `path`, row group after row group, by the names
+/// pyarrow's metadata uses; an error for a footer the crate cannot read, an unknown codec
+/// included. (pyarrow's own accessor aborts the process on an unknown codec value: its C++
+/// exception is not caught. Found by tests/test_hostile_files.py's many flipped bits.)
+pub fn column_codecs(path: &Path) -> Result<Vec<&'static str>, String> {
+    let file = File::open(path).map_err(|e| format!("cannot open ({e})"))?;
+    let meta = ParquetMetaDataReader::new()
+        .parse_and_finish(&file)
+        .map_err(|e| format!("not a readable Parquet file ({e})"))?;
+    Ok(meta
+        .row_groups()
+        .iter()
+        .flat_map(|g| g.columns().iter().map(|c| codec_name(c.compression())))
+        .collect())
+}
+
+fn codec_name(codec: Compression) -> &'static str {
+    match codec {
+        Compression::UNCOMPRESSED => "UNCOMPRESSED",
+        Compression::SNAPPY => "SNAPPY",
+        Compression::GZIP(_) => "GZIP",
+        Compression::LZO => "LZO",
+        Compression::BROTLI(_) => "BROTLI",
+        Compression::LZ4 => "LZ4",
+        Compression::ZSTD(_) => "ZSTD",
+        Compression::LZ4_RAW => "LZ4_RAW",
+    }
+}
+
 /// The parquet crate is built with the zstd and snappy codecs only (each other codec adds its
 /// compile time to every install; benchmarks/README.md, "Build time"): say so by name instead
 /// of the crate's "disabled feature" message. The analysis reads files in other codecs

@@ -157,7 +157,16 @@ fn timing_dict<'py>(py: Python<'py>, t: &PassTiming) -> PyResult<Bound<'py, PyDi
     Ok(d)
 }
 
+/// The codecs of a Parquet file's column chunks, by pyarrow's names; `DatasetError` naming
+/// the file for a footer that cannot be read.
+#[pyfunction]
+fn column_codecs(path: std::path::PathBuf) -> Result<Vec<&'static str>> {
+    drumrheo_fields::row_group_columns::column_codecs(&path)
+        .map_err(|e| Error::Dataset(format!("{}: {e}", path.display())))
+}
+
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(column_codecs, m)?)?;
     m.add_function(wrap_pyfunction!(surface_sums, m)?)?;
     m.add_function(wrap_pyfunction!(field_sums, m)?)?;
     Ok(())
