@@ -188,7 +188,10 @@ def test_the_analysis_never_needs_the_engine() -> None:
         imports = _all_imports(module)
         engine = {m for m in imports if _in(m, "drumrheo.sim", "drumrheo.config", "drumrheo.cli")}
         assert not engine, f"{module} imports {sorted(engine)}"
-        if module not in ("drumrheo.fields.native", "drumrheo.data.checkpoint"):
+        # the kernel's entry, the checkpoints' reader, and the kernel's reading of codecs
+        # (pyarrow's aborts on an unknown one)
+        if module not in ("drumrheo.fields.native", "drumrheo.data.checkpoint",
+                          "drumrheo.data.recode"):
             assert "drumrheo._core" not in imports, f"{module} imports drumrheo._core"
         if _in(module, "drumrheo.data"):
             other = {m for m in imports if m.startswith("drumrheo.")

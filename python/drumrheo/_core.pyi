@@ -21,6 +21,7 @@ __all__ = [
     "affine_fits",
     "campaign_identity",
     "checkpoint_progress",
+    "column_codecs",
     "config_to_toml",
     "field_sums",
     "lagrangian_sums",
