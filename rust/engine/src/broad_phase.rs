@@ -101,18 +101,15 @@ impl CellGrid {
         cy * self.nx + cx
     }
 
-    /// Calls `f` with every slot in the cell of (x, y) and its neighbours.
-    fn for_each_near(&self, x: f64, y: f64, mut f: impl FnMut(u32)) {
+    /// The slots of the cell of (x, y) and of its neighbours, cell by cell.
+    fn cells_near(&self, x: f64, y: f64) -> impl Iterator<Item = &[u32]> + '_ {
         let (cx, cy) = self.cell_coords(x, y);
-        for gy in cy.saturating_sub(1)..=(cy + 1).min(self.ny - 1) {
-            for gx in cx.saturating_sub(1)..=(cx + 1).min(self.nx - 1) {
+        (cy.saturating_sub(1)..=(cy + 1).min(self.ny - 1)).flat_map(move |gy| {
+            (cx.saturating_sub(1)..=(cx + 1).min(self.nx - 1)).map(move |gx| {
                 let c = gy * self.nx + gx;
-                for &j in &self.slots[self.cell_start[c] as usize..self.cell_start[c + 1] as usize]
-                {
-                    f(j);
-                }
-            }
-        }
+                &self.slots[self.cell_start[c] as usize..self.cell_start[c + 1] as usize]
+            })
+        })
     }
 
     /// Pairs (i, j), i < j, whose gap is below `alert`, sorted by (i, j). `threads > 1` splits
@@ -129,21 +126,12 @@ impl CellGrid {
         let n = x.len();
         let partners_of = |i: usize, acc: &mut Vec<(u32, u32)>| {
             let start = acc.len();
-            let (cx, cy) = self.cell_coords(x[i], y[i]);
-            for gy in cy.saturating_sub(1)..=(cy + 1).min(self.ny - 1) {
-                for gx in cx.saturating_sub(1)..=(cx + 1).min(self.nx - 1) {
-                    let c = gy * self.nx + gx;
-                    // A cell's slots ascend (`build` places them in slot order), so the
-                    // partners j > i are its tail: below and left of i, most cells have none.
-                    let cell =
-                        &self.slots[self.cell_start[c] as usize..self.cell_start[c + 1] as usize];
-                    for &j in cell.iter().rev().take_while(|&&j| j as usize > i) {
-                        let j = j as usize;
-                        let (dx, dy) = (x[i] - x[j], y[i] - y[j]);
-                        let reach = radius[i] + radius[j] + alert;
-                        if dx * dx + dy * dy < reach * reach {
-                            acc.push((i as u32, j as u32));
-                        }
+            for cell in self.cells_near(x[i], y[i]) {
+                // A cell's slots ascend (`build` places them in slot order), so the partners
+                // j > i are its tail: below and left of i, most cells have none.
+                for &j in cell.iter().rev().take_while(|&&j| j as usize > i) {
+                    if within(x, y, radius, alert, i, j as usize) {
+                        acc.push((i as u32, j));
                     }
                 }
             }
@@ -212,7 +200,8 @@ pub struct NeighbourList {
     found: Vec<(u32, u32)>,
 }
 
-/// The candidate test of `CellGrid::candidate_pairs`, operation for operation, for i < j.
+/// The candidate test, i < j: the grid search and the neighbour list both call it, so they
+/// decide every pair on the same operations.
 #[inline(always)]
 fn within(x: &[f64], y: &[f64], radius: &[f64], alert: f64, i: usize, j: usize) -> bool {
     let (dx, dy) = (x[i] - x[j], y[i] - y[j]);
@@ -284,7 +273,7 @@ impl NeighbourList {
         self.found.clear();
         for &e in &self.escaped {
             let e = e as usize;
-            grid.for_each_near(x[e], y[e], |j| {
+            for &j in grid.cells_near(x[e], y[e]).flatten() {
                 let j = j as usize;
                 if j != e && !(flag[j] && j < e) {
                     let (i, j) = (e.min(j), e.max(j));
@@ -292,7 +281,7 @@ impl NeighbourList {
                         self.found.push((i as u32, j as u32));
                     }
                 }
-            });
+            }
         }
         self.found.sort_unstable();
         // Merge with the list's pairs of grains that did not escape: both sorted, disjoint.
