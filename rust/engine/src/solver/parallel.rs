@@ -175,9 +175,10 @@ pub(super) fn iterate(
         let mine = &shares[me];
         // What a thief needs to sweep another thread's task at a sweep it has passed: each
         // sweep since the last check (which all threads passed together), with the pass before
-        // it.
+        // it; `history[k]` is sweep m − len + 1 + k. Checks passed so far: their parity is the
+        // set of sums the next check writes.
         let mut history: Vec<(Sweep, Option<Pass>)> = Vec::new();
-        let (mut set, mut m, mut base, mut checks) = (0usize, 0u32, 0u32, 0u32);
+        let (mut m, mut checks) = (0u32, 0u32);
         let pending: Cell<Option<Pass>> = Cell::new(None);
         let run = |t: usize, s: u32, (sweep, pass): (Sweep, Option<Pass>), set: usize| {
             if let (Some(pass), Some((_, pass_task))) = (pass, accel) {
@@ -192,12 +193,13 @@ pub(super) fn iterate(
         };
         // Sweeps a task another thread has not started, latest of its share first, at a sweep
         // this thread knows; false if none is ready.
-        let steal = |m: u32, base: u32, history: &[(Sweep, Option<Pass>)], set: usize| {
+        let steal = |m: u32, history: &[(Sweep, Option<Pass>)], set: usize| {
+            let first = m + 1 - history.len() as u32;
             for other in (1..threads).map(|k| (me + k) % threads) {
                 for &t in shares[other].iter().rev() {
                     let s = state[t].claimed.load(Ordering::Relaxed) + 1;
                     if s <= m && claim(t, s) {
-                        run(t, s, history[(s - base - 1) as usize], set);
+                        run(t, s, history[(s - first) as usize], set);
                         return true;
                     }
                 }
@@ -207,6 +209,7 @@ pub(super) fn iterate(
         let sweep = |sweep: Sweep| {
             m += 1;
             history.push((sweep, pending.take()));
+            let set = (checks % 2) as usize;
             let mut backoff = Backoff::default();
             loop {
                 // The first of its own tasks that may go, in task order; done once all are
@@ -224,11 +227,11 @@ pub(super) fn iterate(
                     }
                 }
                 if let Some(t) = picked {
-                    run(t, m, history[(m - base - 1) as usize], set);
+                    run(t, m, history[history.len() - 1], set);
                     backoff = Backoff::default();
                 } else if all_claimed {
                     break;
-                } else if steal(m, base, &history, set) {
+                } else if steal(m, &history, set) {
                     backoff = Backoff::default();
                 } else {
                     backoff.snooze();
@@ -246,7 +249,7 @@ pub(super) fn iterate(
                     .iter()
                     .all(|c| c.0.load(Ordering::Acquire) + 1 >= checks)
             {
-                if steal(m, base, &history, set) {
+                if steal(m, &history, set) {
                     backoff = Backoff::default();
                 } else {
                     backoff.snooze();
@@ -258,8 +261,6 @@ pub(super) fn iterate(
                 (!schedule.task(t).is_empty(), unsafe { *sums.slot(t, set) })
             }));
             checks_read[me].0.store(checks, Ordering::Release);
-            set ^= 1;
-            base = m;
             history.clear();
             total
         };
@@ -283,7 +284,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn shares_balance_the_work_and_cover_each_busy_task_once() {
+    fn shares_balance_the_work_and_cover_each_task_once() {
         let schedule = Schedule::from_phases([&[10usize, 30, 20, 0, 40][..], &[5, 5][..]]);
         let work = |t: usize| schedule.task(t).len();
         let shares = shares(&schedule, &work, 2);
