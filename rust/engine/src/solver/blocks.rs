@@ -183,8 +183,7 @@ impl Workspace {
             sink
         };
         for c in contacts {
-            let moves_i = c.mi != 0.0 || c.ai != 0.0;
-            let moves_j = c.mj != 0.0 || c.aj != 0.0;
+            let [(_, moves_i), (_, moves_j)] = c.bodies_moved();
             let (i, j) = (slot(c.i, moves_i), slot(c.j, moves_j));
             let set = &movable[..n_movable];
             let clash = (moves_i && set.contains(&i)) || (moves_j && set.contains(&j));

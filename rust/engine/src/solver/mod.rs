@@ -75,6 +75,17 @@ pub struct SolverContact {
     pub r_t: f64,
 }
 
+impl SolverContact {
+    /// Bodies i and j, each with whether the contact moves it (nonzero inverse mass or
+    /// inertia; a wall moves with neither).
+    pub(crate) fn bodies_moved(&self) -> [(u32, bool); 2] {
+        [
+            (self.i, self.mi != 0.0 || self.ai != 0.0),
+            (self.j, self.mj != 0.0 || self.aj != 0.0),
+        ]
+    }
+}
+
 /// Body velocity record: vx, vy, ω and one pad so a body is half a cache line.
 pub type BodyVel = [f64; 4];
 

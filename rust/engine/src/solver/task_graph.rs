@@ -79,10 +79,7 @@ impl TaskGraph {
         };
         for t in 0..tasks {
             for c in &contacts[schedule.task(t)] {
-                for (b, moves) in [
-                    (c.i, c.mi != 0.0 || c.ai != 0.0),
-                    (c.j, c.mj != 0.0 || c.aj != 0.0),
-                ] {
+                for (b, moves) in c.bodies_moved() {
                     if !moves {
                         continue;
                     }
