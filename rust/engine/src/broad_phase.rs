@@ -101,15 +101,29 @@ impl CellGrid {
         cy * self.nx + cx
     }
 
+    /// The cells of (x, y) and its neighbours, row by row: each row's are consecutive.
+    fn rows_near(&self, x: f64, y: f64) -> impl Iterator<Item = std::ops::Range<usize>> + '_ {
+        let (cx, cy) = self.cell_coords(x, y);
+        let (first, last) = (cx.saturating_sub(1), (cx + 1).min(self.nx - 1));
+        (cy.saturating_sub(1)..=(cy + 1).min(self.ny - 1))
+            .map(move |gy| gy * self.nx + first..gy * self.nx + last + 1)
+    }
+
+    /// The slots of the consecutive `cells`.
+    fn slots_in(&self, cells: std::ops::Range<usize>) -> &[u32] {
+        &self.slots[self.cell_start[cells.start] as usize..self.cell_start[cells.end] as usize]
+    }
+
     /// The slots of the cell of (x, y) and of its neighbours, cell by cell.
     fn cells_near(&self, x: f64, y: f64) -> impl Iterator<Item = &[u32]> + '_ {
-        let (cx, cy) = self.cell_coords(x, y);
-        (cy.saturating_sub(1)..=(cy + 1).min(self.ny - 1)).flat_map(move |gy| {
-            (cx.saturating_sub(1)..=(cx + 1).min(self.nx - 1)).map(move |gx| {
-                let c = gy * self.nx + gx;
-                &self.slots[self.cell_start[c] as usize..self.cell_start[c + 1] as usize]
-            })
-        })
+        self.rows_near(x, y)
+            .flat_map(move |row| row.map(move |c| self.slots_in(c..c + 1)))
+    }
+
+    /// The same slots as [`CellGrid::cells_near`], a row of cells at a time (fewer, longer
+    /// slices, for a caller that does not need them cell by cell).
+    fn slots_near(&self, x: f64, y: f64) -> impl Iterator<Item = &[u32]> + '_ {
+        self.rows_near(x, y).map(move |row| self.slots_in(row))
     }
 
     /// Pairs (i, j), i < j, whose gap is below `alert`, sorted by (i, j). `threads > 1` splits
@@ -209,6 +223,40 @@ fn within(x: &[f64], y: &[f64], radius: &[f64], alert: f64, i: usize, j: usize) 
     dx * dx + dy * dy < reach * reach
 }
 
+/// Escaped grains a thread searches around at a time.
+const SEARCH_CHUNK: usize = 256;
+
+/// Pairs of the list a thread filters at a time.
+const MERGE_CHUNK: usize = 2048;
+
+/// The pairs of `list` between grains that did not escape (`escaped` false) and that are
+/// `within` alert, merged with `found` (sorted, and disjoint from them) into `out`, in order.
+#[allow(clippy::too_many_arguments)]
+fn merge_within(
+    list: &[(u32, u32)],
+    found: &[(u32, u32)],
+    escaped: &[bool],
+    x: &[f64],
+    y: &[f64],
+    radius: &[f64],
+    alert: f64,
+    out: &mut Vec<(u32, u32)>,
+) {
+    let mut found = found.iter().copied().peekable();
+    for &(i, j) in list {
+        if escaped[i as usize] || escaped[j as usize] {
+            continue;
+        }
+        if within(x, y, radius, alert, i as usize, j as usize) {
+            while let Some(f) = found.next_if(|&f| f < (i, j)) {
+                out.push(f);
+            }
+            out.push((i, j));
+        }
+    }
+    out.extend(found);
+}
+
 impl NeighbourList {
     /// Times the list was built by a full grid search.
     pub fn rebuilds(&self) -> u64 {
@@ -252,16 +300,6 @@ impl NeighbourList {
             self.rebuilds += 1;
             self.escaped.clear();
         }
-        out.clear();
-        if self.escaped.is_empty() {
-            out.extend(
-                self.pairs
-                    .iter()
-                    .copied()
-                    .filter(|&(i, j)| within(x, y, radius, alert, i as usize, j as usize)),
-            );
-            return;
-        }
         // The escaped grains' pairs, from this step's grid; a pair of two escaped grains is
         // taken from its lower end.
         let flag = &mut self.is_escaped;
@@ -270,34 +308,65 @@ impl NeighbourList {
         for &e in &self.escaped {
             flag[e as usize] = true;
         }
-        self.found.clear();
-        for &e in &self.escaped {
-            let e = e as usize;
-            for &j in grid.cells_near(x[e], y[e]).flatten() {
-                let j = j as usize;
-                if j != e && !(flag[j] && j < e) {
-                    let (i, j) = (e.min(j), e.max(j));
-                    if within(x, y, radius, alert, i, j) {
-                        self.found.push((i as u32, j as u32));
+        let flag = &*flag;
+        let search = |escaped: &[u32], found: &mut Vec<(u32, u32)>| {
+            for &e in escaped {
+                let e = e as usize;
+                for &j in grid.slots_near(x[e], y[e]).flatten() {
+                    let j = j as usize;
+                    if j != e && !(flag[j] && j < e) {
+                        let (i, j) = (e.min(j), e.max(j));
+                        if within(x, y, radius, alert, i, j) {
+                            found.push((i as u32, j as u32));
+                        }
                     }
                 }
             }
+        };
+        self.found.clear();
+        if parallel && self.escaped.len() >= 2 * SEARCH_CHUNK {
+            let pieces: Vec<Vec<(u32, u32)>> = self
+                .escaped
+                .par_chunks(SEARCH_CHUNK)
+                .map(|chunk| {
+                    let mut piece = Vec::with_capacity(3 * chunk.len());
+                    search(chunk, &mut piece);
+                    piece
+                })
+                .collect();
+            for piece in pieces {
+                self.found.extend_from_slice(&piece);
+            }
+        } else {
+            search(&self.escaped, &mut self.found);
         }
         self.found.sort_unstable();
-        // Merge with the list's pairs of grains that did not escape: both sorted, disjoint.
-        let mut found = self.found.iter().copied().peekable();
-        for &(i, j) in &self.pairs {
-            if flag[i as usize] || flag[j as usize] {
-                continue;
-            }
-            if within(x, y, radius, alert, i as usize, j as usize) {
-                while let Some(f) = found.next_if(|&f| f < (i, j)) {
-                    out.push(f);
-                }
-                out.push((i, j));
-            }
+        let merge = |list: &[(u32, u32)], found: &[(u32, u32)], out: &mut Vec<(u32, u32)>| {
+            merge_within(list, found, flag, x, y, radius, alert, out)
+        };
+        out.clear();
+        if !parallel || self.pairs.len() < 2 * MERGE_CHUNK {
+            merge(&self.pairs, &self.found, out);
+            return;
         }
-        out.extend(found);
+        // Chunks of the list, each with the found pairs that sort among its own: the pieces
+        // follow one another in (i, j) order, so their concatenation is the serial merge.
+        let (list, found) = (&self.pairs, &self.found);
+        let pieces: Vec<Vec<(u32, u32)>> = list
+            .par_chunks(MERGE_CHUNK)
+            .enumerate()
+            .map(|(k, chunk)| {
+                let below = |p: &(u32, u32)| found.partition_point(|f| f < p);
+                let start = if k == 0 { 0 } else { below(&chunk[0]) };
+                let end = list.get((k + 1) * MERGE_CHUNK).map_or(found.len(), below);
+                let mut piece = Vec::with_capacity(chunk.len());
+                merge(chunk, &found[start..end], &mut piece);
+                piece
+            })
+            .collect();
+        for piece in pieces {
+            out.extend_from_slice(&piece);
+        }
     }
 
     /// Fills `escaped` with the grains that moved too far since the list was built; false if
@@ -383,9 +452,10 @@ mod tests {
     fn the_neighbour_list_gives_the_grid_search_pairs() {
         let (mut x, mut y, mut r) = (Vec::new(), Vec::new(), Vec::new());
         let mut rnd = crate::test_rng::uniform(777);
-        for k in 0..2000 {
-            x.push((k % 50) as f64 * 1.0e-3 + rnd() * 0.3e-3);
-            y.push((k / 50) as f64 * 1.0e-3 + rnd() * 0.3e-3);
+        // Enough grains that the list is filtered in several chunks on the parallel path.
+        for k in 0..4000 {
+            x.push((k % 80) as f64 * 1.0e-3 + rnd() * 0.3e-3);
+            y.push((k / 80) as f64 * 1.0e-3 + rnd() * 0.3e-3);
             r.push(0.45e-3 + 0.05e-3 * rnd());
         }
         let (alert, max_r) = (0.05e-3, 0.5e-3);
@@ -406,7 +476,7 @@ mod tests {
         let mut grid = CellGrid::default();
         let (mut told, mut untold) = (NeighbourList::default(), NeighbourList::default());
         let mut searched = Vec::new();
-        let mut escaped_steps = 0;
+        let (mut escaped_steps, mut searched_in_chunks) = (0, 0);
         for step in 0..60 {
             let (sin, cos) = turn.sin_cos();
             for k in 0..x.len() {
@@ -415,7 +485,7 @@ mod tests {
                 y[k] += (rnd() - 0.5) * 0.02e-3;
             }
             // Some grains fly: more than half the skin in one step.
-            for _ in 0..20 {
+            for _ in 0..40 {
                 let k = (rnd() * x.len() as f64) as usize;
                 x[k] += 0.3e-3 * (rnd() - 0.5);
                 y[k] -= 0.4e-3;
@@ -431,9 +501,13 @@ mod tests {
                 assert_eq!(listed, searched, "step {step}");
             }
             escaped_steps += usize::from(!told.escaped.is_empty());
+            searched_in_chunks +=
+                usize::from(step % 2 == 0 && told.escaped.len() >= 2 * SEARCH_CHUNK);
         }
         assert!(searched.len() > 1000, "{}", searched.len());
+        assert!(told.pairs.len() > 4 * MERGE_CHUNK, "{}", told.pairs.len());
         assert!(escaped_steps > 30, "{escaped_steps}");
+        assert!(searched_in_chunks > 5, "{searched_in_chunks}");
         assert!((3..20).contains(&told.rebuilds()), "{}", told.rebuilds());
         assert!(untold.rebuilds() > 40, "{}", untold.rebuilds());
         // Positions that are not finite: the full search, whose pairs skip the grain.
