@@ -25,6 +25,35 @@ impl ContactSet {
     pub fn is_empty(&self) -> bool {
         self.slot_i.is_empty()
     }
+    /// One contact at point `c` with normal `n`, its impulses still to come.
+    pub(crate) fn push(
+        &mut self,
+        slot_i: u32,
+        partner: Partner,
+        c: [f64; 2],
+        n: [f64; 2],
+        gap: f64,
+    ) {
+        self.slot_i.push(slot_i);
+        self.partner.push(partner);
+        self.cx.push(c[0]);
+        self.cy.push(c[1]);
+        self.nx.push(n[0]);
+        self.ny.push(n[1]);
+        self.gap.push(gap);
+    }
+
+    /// Appends `other`'s contacts (those columns `push` fills).
+    pub(crate) fn extend(&mut self, other: &ContactSet) {
+        self.slot_i.extend_from_slice(&other.slot_i);
+        self.partner.extend_from_slice(&other.partner);
+        self.cx.extend_from_slice(&other.cx);
+        self.cy.extend_from_slice(&other.cy);
+        self.nx.extend_from_slice(&other.nx);
+        self.ny.extend_from_slice(&other.ny);
+        self.gap.extend_from_slice(&other.gap);
+    }
+
     pub(crate) fn clear(&mut self) {
         self.slot_i.clear();
         self.partner.clear();

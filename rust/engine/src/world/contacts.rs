@@ -4,9 +4,43 @@
 //! into the cache. A child of `world` so that it works on the world's own arrays.
 
 use super::{key, World};
+use crate::contact_set::ContactSet;
 use crate::settings::{Activation, SweepOrder};
 use crate::solver::{Schedule, SolverContact};
 use crate::walls::Partner;
+use rayon::prelude::*;
+
+/// Below this many candidate pairs the contacts are made on one thread even with a pool.
+const PARALLEL_MIN_PAIRS: usize = 2048;
+
+/// The contacts one thread makes for a run of tasks (`prepare_contacts`).
+#[derive(Debug, Default, Clone)]
+pub(super) struct ContactBatch {
+    contacts: Vec<SolverContact>,
+    set: ContactSet,
+    /// Active contacts per task of the run.
+    task_sizes: Vec<usize>,
+    wall_candidates: u32,
+    /// Wall candidates of one grain (scratch).
+    walls: Vec<(Partner, f64, [f64; 2], f64)>,
+}
+
+impl ContactBatch {
+    fn clear(&mut self) {
+        self.contacts.clear();
+        self.set.clear();
+        self.task_sizes.clear();
+        self.wall_candidates = 0;
+    }
+
+    /// Appends `other`'s contacts after these.
+    fn append(&mut self, other: &ContactBatch) {
+        self.contacts.extend_from_slice(&other.contacts);
+        self.set.extend(&other.set);
+        self.task_sizes.extend_from_slice(&other.task_sizes);
+        self.wall_candidates += other.wall_candidates;
+    }
+}
 
 /// Whether an open candidate (g̃ > 0) with normal velocity u⁻_n at the step's start enters the
 /// step.
@@ -107,69 +141,105 @@ impl World {
     /// place of the restitution term: x_{k+1} = q̃ + θh v_{k+1}, so Ũ_n = u_n + g̃/(θh) ≥ 0 is
     /// g(q_{k+1}) ≥ 0 to first order, and the law needs no other change. With
     /// [`Activation::ClosingGap`] only the open candidates with g̃ + 2θh U⁻_n < 0 do.
+    ///
+    /// Made in task order (docs/physics.md §2.7): each domain's wall contacts (in slot order,
+    /// reversed top-down) before its pairs (after them with `walls_last`), then the
+    /// boundaries' pairs, so the contacts need no sort into tasks afterwards (that sort and the
+    /// permutation of every column were 40 % of this stage). With a pool, each thread makes the
+    /// contacts of a run of consecutive tasks and the runs are joined in order: the same
+    /// contacts in the same order (on the paper drum this stage was 4 % of a 2-thread step).
     pub(super) fn prepare_contacts(&mut self) {
         self.index_cache();
-        self.solver_contacts.clear();
-        self.contacts.clear();
-        // Made in task order (docs/physics.md §2.7): each domain's wall contacts (in slot order,
-        // reversed top-down) before its pairs (after them with `walls_last`), then the
-        // boundaries' pairs, so the contacts need no sort into tasks afterwards (that sort and
-        // the permutation of every column were 40 % of this stage).
         let domains = self.domains();
         let tasks = if domains.count() == 1 {
             1
         } else {
             domains.tasks()
         };
-        let mut walls = std::mem::take(&mut self.wall_scratch);
-        let mut task_sizes = std::mem::take(&mut self.task_sizes);
-        task_sizes.clear();
-        let mut candidates = self.pairs.len() as u32;
-        let mut first_pair = 0usize;
+        let d = domains.count();
+        // Domain t's grains; none for a boundary's task (t ≥ D: first_slot(D) is N).
+        let own = |t: usize| domains.first_slot(t.min(d))..domains.first_slot((t + 1).min(d));
+        let mut first_pair = Vec::with_capacity(tasks + 1);
+        first_pair.push(0usize);
         for t in 0..tasks {
-            let before = self.solver_contacts.len();
-            // Domain t's grains; none for a boundary's task (t ≥ D: first_slot(D) is N).
-            let d = domains.count();
-            let own = domains.first_slot(t.min(d))..domains.first_slot((t + 1).min(d));
-            let pairs = first_pair..first_pair + self.task_pairs[t];
-            first_pair = pairs.end;
-            if !self.sweep.walls_last {
-                candidates += self.push_wall_contacts(own.clone(), &mut walls);
-            }
-            self.push_pair_contacts(pairs);
-            if self.sweep.walls_last {
-                candidates += self.push_wall_contacts(own, &mut walls);
-            }
-            task_sizes.push(self.solver_contacts.len() - before);
+            first_pair.push(first_pair[t] + self.task_pairs[t]);
         }
+        let threads = match &self.pool {
+            Some(pool) if self.pairs.len() >= PARALLEL_MIN_PAIRS => pool.current_num_threads(),
+            _ => 1,
+        };
+        // Runs of tasks of about equal work (a candidate pair or a grain's wall test each).
+        let work = |t: usize| self.task_pairs[t] + own(t).len();
+        let total: usize = (0..tasks).map(work).sum();
+        let mut runs = vec![0usize];
+        let mut done = 0;
+        for t in 0..tasks {
+            done += work(t);
+            if runs.len() < threads && done * threads >= total * runs.len() {
+                runs.push(t + 1);
+            }
+        }
+        if *runs.last().unwrap() != tasks {
+            runs.push(tasks);
+        }
+        let mut batches = std::mem::take(&mut self.batches);
+        batches.resize_with(runs.len() - 1, ContactBatch::default);
+        batches[0].contacts = std::mem::take(&mut self.solver_contacts);
+        batches[0].set = std::mem::take(&mut self.contacts);
+        let world = &*self;
+        let make = |batch: &mut ContactBatch, tasks: std::ops::Range<usize>| {
+            batch.clear();
+            for t in tasks {
+                let before = batch.contacts.len();
+                let pairs = first_pair[t]..first_pair[t + 1];
+                if !world.sweep.walls_last {
+                    world.push_wall_contacts(own(t), batch);
+                }
+                world.push_pair_contacts(pairs, batch);
+                if world.sweep.walls_last {
+                    world.push_wall_contacts(own(t), batch);
+                }
+                batch.task_sizes.push(batch.contacts.len() - before);
+            }
+        };
+        match &self.pool {
+            Some(pool) if batches.len() > 1 => pool.install(|| {
+                batches
+                    .par_iter_mut()
+                    .zip(runs.par_windows(2))
+                    .for_each(|(batch, run)| make(batch, run[0]..run[1]))
+            }),
+            _ => make(&mut batches[0], 0..tasks),
+        }
+        let (joined, rest) = batches.split_first_mut().expect("one run at least");
+        for batch in rest {
+            joined.append(batch);
+        }
+        self.solver_contacts = std::mem::take(&mut joined.contacts);
+        self.contacts = std::mem::take(&mut joined.set);
         self.schedule = if tasks == 1 {
             Schedule::single(self.solver_contacts.len())
         } else {
-            domains.schedule(&task_sizes)
+            domains.schedule(&joined.task_sizes)
         };
-        self.stats.candidate_contacts = candidates;
-        self.wall_scratch = walls;
-        self.task_sizes = task_sizes;
+        self.stats.candidate_contacts = self.pairs.len() as u32 + joined.wall_candidates;
+        self.batches = batches;
     }
 
     /// The wall contacts of the grains in `grains` (ascending slots, walked backwards
-    /// top-down); returns how many wall candidates they had. `walls` is scratch.
-    fn push_wall_contacts(
-        &mut self,
-        grains: std::ops::Range<usize>,
-        walls: &mut Vec<(Partner, f64, [f64; 2], f64)>,
-    ) -> u32 {
+    /// top-down), into `out`, counting their wall candidates.
+    fn push_wall_contacts(&self, grains: std::ops::Range<usize>, out: &mut ContactBatch) {
         let wall_body = self.grains.len() as u32;
         let p = &self.params;
         let g = &self.grains;
         let theta_h = p.theta * p.dt;
-        let mut candidates = 0;
         let top_down = self.sweep.order == SweepOrder::TopDown;
         let order: &mut dyn Iterator<Item = usize> = if top_down {
             &mut grains.rev()
         } else {
             &mut grains.into_iter()
         };
+        let walls = &mut out.walls;
         for i in order {
             let (xi, yi, ri) = (self.x_pred[i], self.y_pred[i], g.radius[i]);
             walls.clear();
@@ -192,7 +262,7 @@ impl World {
                     walls.push((Partner::Segment(k as u32), gap, [dx / dist, dy / dist], 0.0));
                 }
             }
-            candidates += walls.len() as u32;
+            out.wall_candidates += walls.len() as u32;
             for &(partner, gap, nrm, wall_ut) in walls.iter() {
                 let open = gap > 0.0;
                 let v = self.v_begin[i];
@@ -208,7 +278,7 @@ impl World {
                 } else {
                     (p.e_n_wall * u_minus_n, wall_ut + p.e_t * u_minus_t)
                 };
-                self.solver_contacts.push(SolverContact {
+                out.contacts.push(SolverContact {
                     i: i as u32,
                     j: wall_body,
                     nx: nrm[0],
@@ -227,20 +297,19 @@ impl World {
                     r_n,
                     r_t,
                 });
-                self.contacts.slot_i.push(i as u32);
-                self.contacts.partner.push(partner);
-                self.contacts.cx.push(xi - ri * nrm[0]);
-                self.contacts.cy.push(yi - ri * nrm[1]);
-                self.contacts.nx.push(nrm[0]);
-                self.contacts.ny.push(nrm[1]);
-                self.contacts.gap.push(gap);
+                out.set.push(
+                    i as u32,
+                    partner,
+                    [xi - ri * nrm[0], yi - ri * nrm[1]],
+                    nrm,
+                    gap,
+                );
             }
         }
-        candidates
     }
 
-    /// The contacts of the candidate pairs `self.pairs[pairs]` that enter the step.
-    fn push_pair_contacts(&mut self, pairs: std::ops::Range<usize>) {
+    /// The contacts of the candidate pairs `self.pairs[pairs]` that enter the step, into `out`.
+    fn push_pair_contacts(&self, pairs: std::ops::Range<usize>, out: &mut ContactBatch) {
         let p = &self.params;
         let g = &self.grains;
         let theta_h = p.theta * p.dt;
@@ -273,7 +342,7 @@ impl World {
             } else {
                 (p.e_n * u_minus_n, p.e_t * u_minus_t)
             };
-            self.solver_contacts.push(SolverContact {
+            out.contacts.push(SolverContact {
                 i,
                 j,
                 nx: nrm[0],
@@ -292,13 +361,8 @@ impl World {
                 r_n,
                 r_t,
             });
-            self.contacts.slot_i.push(i);
-            self.contacts.partner.push(Partner::Grain(j));
-            self.contacts.cx.push(self.x_pred[iu] - ri * nrm[0]);
-            self.contacts.cy.push(self.y_pred[iu] - ri * nrm[1]);
-            self.contacts.nx.push(nrm[0]);
-            self.contacts.ny.push(nrm[1]);
-            self.contacts.gap.push(gap);
+            let point = [self.x_pred[iu] - ri * nrm[0], self.y_pred[iu] - ri * nrm[1]];
+            out.set.push(i, Partner::Grain(j), point, nrm, gap);
         }
     }
 

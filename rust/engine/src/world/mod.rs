@@ -63,10 +63,8 @@ pub struct World {
     slot_domain: Vec<u32>,
     /// Candidate pairs per task, in the order of `pairs` (`split_pairs_by_task`).
     task_pairs: Vec<usize>,
-    /// Active contacts per task (`prepare_contacts`), for the schedule.
-    task_sizes: Vec<usize>,
-    /// Wall candidates of one grain; a field so the step loop does not allocate.
-    wall_scratch: Vec<(Partner, f64, [f64; 2], f64)>,
+    /// What each thread makes in `prepare_contacts`; kept so the step loop does not allocate.
+    batches: Vec<contacts::ContactBatch>,
     pool: Option<rayon::ThreadPool>,
 }
 
@@ -117,8 +115,7 @@ impl World {
             cache_scratch: Vec::new(),
             slot_domain: Vec::new(),
             task_pairs: Vec::new(),
-            task_sizes: Vec::new(),
-            wall_scratch: Vec::new(),
+            batches: Vec::new(),
             pool,
         }
     }
