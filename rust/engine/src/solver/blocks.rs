@@ -121,8 +121,9 @@ impl Workspace {
     /// drum on 2 threads 18 % slower (benchmarks/README.md, fourteenth session). Panics if the
     /// schedule does not fit the contacts or lets two tasks of a phase move one body.
     ///
-    /// With a `pool`, the task graph is built on another of its threads meanwhile (it reads only
-    /// the contacts: 0.17 ms of the paper drum's step, 1 % of it on 2 threads).
+    /// `pool` is given when the solve goes parallel: the task graph is then built on another of
+    /// its threads meanwhile (it reads only the contacts: 0.17 ms of the paper drum's step, 1 %
+    /// of it on 2 threads); without, only its checks run.
     pub(super) fn pack(
         &mut self,
         contacts: &[SolverContact],
@@ -131,16 +132,15 @@ impl Workspace {
         pool: Option<&rayon::ThreadPool>,
     ) {
         let mut graph = std::mem::take(&mut self.graph);
-        let build = |graph: &mut TaskGraph| graph.build(contacts, bodies.len(), schedule);
         match pool {
             Some(pool) => {
                 pool.join(
-                    || build(&mut graph),
+                    || graph.build(contacts, bodies.len(), schedule),
                     || self.pack_blocks(contacts, bodies, schedule),
                 );
             }
             None => {
-                build(&mut graph);
+                graph.check(contacts, bodies.len(), schedule);
                 self.pack_blocks(contacts, bodies, schedule);
             }
         }

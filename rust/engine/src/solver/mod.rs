@@ -139,6 +139,7 @@ pub fn solve(
     }
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
+        let pool = pool.filter(|p| goes_parallel(p, contacts.len(), schedule));
         workspace.pack(contacts, bodies, schedule, pool);
         let report = solve_packed(workspace, contacts.len(), schedule, settings, pool);
         workspace.unpack(contacts, bodies);
@@ -146,6 +147,14 @@ pub fn solve(
     }
     let _ = (workspace, pool);
     solve_scalar(contacts, bodies, schedule, settings)
+}
+
+/// Whether a solve of `n` contacts in `schedule` goes on the threads of `pool`: it has several,
+/// the problem is large enough to pay, and some phase has several busy tasks.
+fn goes_parallel(pool: &rayon::ThreadPool, n: usize, schedule: &Schedule) -> bool {
+    pool.current_num_threads() > 1
+        && n >= PARALLEL_MIN_CONTACTS
+        && (0..schedule.phases()).any(|ph| schedule.busy_tasks(ph) > 1)
 }
 
 /// Raw pointer to the packed blocks or bodies, shared by the threads of a parallel sweep.
@@ -202,11 +211,7 @@ fn solve_packed(
             }
         }
     };
-    let parallel = pool.filter(|p| {
-        p.current_num_threads() > 1
-            && n >= PARALLEL_MIN_CONTACTS
-            && (0..schedule.phases()).any(|ph| schedule.busy_tasks(ph) > 1)
-    });
+    let parallel = pool;
     let problem = parallel::Problem {
         n,
         settings,

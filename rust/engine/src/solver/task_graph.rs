@@ -52,6 +52,22 @@ impl TaskGraph {
     /// moved by two tasks of one phase: the world's schedules promise it, and the phases keep
     /// their meaning (tasks that may run at once).
     pub(super) fn build(&mut self, contacts: &[SolverContact], bodies: usize, schedule: &Schedule) {
+        self.walk::<true>(contacts, bodies, schedule);
+    }
+
+    /// Only the checks of [`TaskGraph::build`], for a solve on one thread, which needs no
+    /// edges or runs (they were 0.4 % of its time on the paper drum). The graph is left empty.
+    pub(super) fn check(&mut self, contacts: &[SolverContact], bodies: usize, schedule: &Schedule) {
+        self.walk::<false>(contacts, bodies, schedule);
+    }
+
+    /// Each body's movers in task order, checking the phases; with `LINK`, the edges and runs.
+    fn walk<const LINK: bool>(
+        &mut self,
+        contacts: &[SolverContact],
+        bodies: usize,
+        schedule: &Schedule,
+    ) {
         assert_eq!(
             schedule.contacts(),
             contacts.len(),
@@ -99,11 +115,23 @@ impl TaskGraph {
                             "body {b} is moved by tasks {last} and {t} of phase {}",
                             phase_of[t]
                         );
-                        link(last, t as u32);
+                        if LINK {
+                            link(last, t as u32);
+                        }
                     }
                     self.last[b] = t as u32;
                 }
             }
+        }
+        if !LINK {
+            for v in [
+                &mut self.before_starts,
+                &mut self.after_starts,
+                &mut self.run_starts,
+            ] {
+                v.clear();
+            }
+            return;
         }
         for b in 0..bodies {
             let (first, last) = (self.first[b], self.last[b]);
@@ -248,5 +276,13 @@ mod tests {
         let contacts = [contact(0, 1), contact(1, 2)];
         let schedule = Schedule::from_phases([&[1usize, 1][..]]);
         TaskGraph::default().build(&contacts, 3, &schedule);
+    }
+
+    #[test]
+    #[should_panic(expected = "body 1 is moved by tasks 0 and 1 of phase 0")]
+    fn the_check_alone_refuses_it_too() {
+        let contacts = [contact(0, 1), contact(1, 2)];
+        let schedule = Schedule::from_phases([&[1usize, 1][..]]);
+        TaskGraph::default().check(&contacts, 3, &schedule);
     }
 }
