@@ -103,11 +103,15 @@ impl World {
         std::mem::swap(&mut self.pairs, &mut self.pair_scratch);
     }
 
-    /// Fills `cache_start` from the key-sorted cache (keys lead with the grain's slot). A grain
-    /// has a handful of entries, so a lookup scans them instead of binary-searching the whole
-    /// cache: that search, a cache miss at most of its ~14 probes, was a fifth of the step's
-    /// time outside the solver (perf, paper preset).
+    /// Fills `cache_start` from the key-sorted cache (keys lead with the grain's slot), unless
+    /// `store_impulses` left it filled for this cache and grain count. A grain has a handful
+    /// of entries, so a lookup scans them instead of binary-searching the whole cache: that
+    /// search, a cache miss at most of its ~14 probes, was a fifth of the step's time outside
+    /// the solver (perf, paper preset).
     fn index_cache(&mut self) {
+        if self.cache_start.len() == self.grains.len() + 1 {
+            return;
+        }
         let n = self.grains.len();
         self.cache_start.clear();
         let mut k = 0usize;
@@ -234,13 +238,13 @@ impl World {
         let g = &self.grains;
         let theta_h = p.theta * p.dt;
         let top_down = self.sweep.order == SweepOrder::TopDown;
-        let order: &mut dyn Iterator<Item = usize> = if top_down {
-            &mut grains.rev()
-        } else {
-            &mut grains.into_iter()
-        };
         let walls = &mut out.walls;
-        for i in order {
+        for k in 0..grains.len() {
+            let i = if top_down {
+                grains.end - 1 - k
+            } else {
+                grains.start + k
+            };
             let (xi, yi, ri) = (self.x_pred[i], self.y_pred[i], g.radius[i]);
             walls.clear();
             if let Some(drum) = &self.drum {
@@ -410,6 +414,10 @@ impl World {
             begin = end as usize;
         }
         std::mem::swap(&mut self.cache, &mut self.new_cache);
+        // The index of the new cache is these bucket ends (`index_cache`).
+        self.cache_start.clear();
+        self.cache_start.push(0);
+        self.cache_start.extend_from_slice(&ends[..ends.len() - 1]);
         self.contacts.r_n.clear();
         self.contacts.r_t.clear();
         self.contacts

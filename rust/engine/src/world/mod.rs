@@ -55,8 +55,9 @@ pub struct World {
     pub(crate) y_pred: Vec<f64>,
     v_begin: Vec<BodyVel>,
     new_cache: Vec<(u64, f64, f64)>,
-    /// Grain i's entries of `cache` are `cache[cache_start[i]..cache_start[i + 1]]`; rebuilt
-    /// before each use (`index_cache`).
+    /// Grain i's entries of `cache` are `cache[cache_start[i]..cache_start[i + 1]]`: made by
+    /// `store_impulses` with the cache, emptied when the cache is remapped, and rebuilt before
+    /// a use if it does not fit the grains (`index_cache`).
     cache_start: Vec<u32>,
     cache_scratch: Vec<u32>,
     /// The domain of each slot (`Domains::slot_table`).
@@ -442,6 +443,7 @@ impl World {
             };
         }
         self.cache.sort_unstable_by_key(|e| e.0);
+        self.cache_start.clear();
         // The last step's contacts now refer to old slots: remap them too.
         for k in 0..self.contacts.len() {
             self.contacts.slot_i[k] = new_slot[self.contacts.slot_i[k] as usize];
