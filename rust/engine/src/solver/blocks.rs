@@ -167,7 +167,9 @@ impl Workspace {
     }
 
     fn pack_task(&mut self, contacts: &[SolverContact], bodies: &[BodyVel], sink: u32) {
-        let mut open = ContactBlock::empty(sink);
+        // The open block is filled where it lies in `blocks` (a block is 512 bytes: building it
+        // aside and pushing it copied every block once more).
+        self.blocks.push(ContactBlock::empty(sink));
         let mut used = 0usize;
         let mut movable = [u32::MAX; 2 * LANES];
         let mut n_movable = 0usize;
@@ -188,12 +190,12 @@ impl Workspace {
             let set = &movable[..n_movable];
             let clash = (moves_i && set.contains(&i)) || (moves_j && set.contains(&j));
             if used == LANES || clash {
-                self.blocks.push(open);
                 self.lanes_used.push(used as u8);
-                open = ContactBlock::empty(sink);
+                self.blocks.push(ContactBlock::empty(sink));
                 used = 0;
                 n_movable = 0;
             }
+            let open = self.blocks.last_mut().expect("an open block");
             open.set_lane(used, c, i, j);
             used += 1;
             for (moves, b) in [(moves_i, i), (moves_j, j)] {
@@ -204,8 +206,9 @@ impl Workspace {
             }
         }
         if used > 0 {
-            self.blocks.push(open);
             self.lanes_used.push(used as u8);
+        } else {
+            self.blocks.pop();
         }
     }
 
