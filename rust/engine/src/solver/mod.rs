@@ -180,7 +180,8 @@ fn solve_packed(
     n: usize,
     schedule: &Schedule,
     settings: &SolverSettings,
-    pool: Option<&rayon::ThreadPool>,
+    // The pool of a solve that goes parallel (`goes_parallel`), none for one thread.
+    parallel: Option<&rayon::ThreadPool>,
 ) -> SolveReport {
     let quad = settings.quad;
     let Workspace {
@@ -211,7 +212,6 @@ fn solve_packed(
             }
         }
     };
-    let parallel = pool;
     let problem = parallel::Problem {
         n,
         settings,

@@ -56,7 +56,8 @@ impl TaskGraph {
     }
 
     /// Only the checks of [`TaskGraph::build`], for a solve on one thread, which needs no
-    /// edges or runs (they were 0.4 % of its time on the paper drum). The graph is left empty.
+    /// edges or runs (they were 0.4 % of its time on the paper drum): the graph then has none
+    /// to read, and its `before`, `after` and `runs` must not be called.
     pub(super) fn check(&mut self, contacts: &[SolverContact], bodies: usize, schedule: &Schedule) {
         self.walk::<false>(contacts, bodies, schedule);
     }
