@@ -126,8 +126,8 @@ impl CellGrid {
         self.rows_near(x, y).map(move |row| self.slots_in(row))
     }
 
-    /// Pairs (i, j), i < j, whose gap is below `alert`, sorted by (i, j). `threads > 1` splits
-    /// the grains into chunks; the output does not depend on it.
+    /// Pairs (i, j), i < j, whose gap is below `alert`, sorted by (i, j). `parallel` (call
+    /// inside the pool) splits the grains into chunks; the output does not depend on it.
     pub fn candidate_pairs(
         &self,
         x: &[f64],

@@ -11,9 +11,10 @@
 //!
 //! The Chebyshev pass of sweep m (`chebyshev`) is element-wise, so on several threads it is cut
 //! by task: each task combines its own blocks' impulses, and the bodies it is the first to move,
-//! right before its sweep m + 1 (one thread does the whole pass between its sweeps, one stream). At that moment every mover of those bodies has done sweep m and none has
-//! started sweep m + 1, so the result is that of the whole pass after the whole sweep, bit for
-//! bit, on any number of threads. A body no task moves keeps its value under a combination
+//! right before its sweep m + 1 (one thread does the whole pass between its sweeps, one
+//! stream). At that moment every mover of those bodies has done sweep m and none has started
+//! sweep m + 1, so the result is that of the whole pass after the whole sweep, bit for bit, on
+//! any number of threads. A body no task moves keeps its value under a combination
 //! (ω (x − x) + x = x); any task may pass over it. Walls are read from sinks and never written.
 
 use std::ops::Range;
