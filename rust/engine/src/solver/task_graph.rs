@@ -272,19 +272,23 @@ mod tests {
         assert_eq!(g.runs(3), one(3..5));
     }
 
+    /// Two tasks of one phase that both move body 1.
+    fn one_phase_sharing_body_1() -> ([SolverContact; 2], Schedule) {
+        let schedule = Schedule::from_phases([&[1usize, 1][..]]);
+        ([contact(0, 1), contact(1, 2)], schedule)
+    }
+
     #[test]
     #[should_panic(expected = "body 1 is moved by tasks 0 and 1 of phase 0")]
     fn two_tasks_of_a_phase_may_not_share_a_body() {
-        let contacts = [contact(0, 1), contact(1, 2)];
-        let schedule = Schedule::from_phases([&[1usize, 1][..]]);
+        let (contacts, schedule) = one_phase_sharing_body_1();
         TaskGraph::default().build(&contacts, 3, &schedule);
     }
 
     #[test]
     #[should_panic(expected = "body 1 is moved by tasks 0 and 1 of phase 0")]
     fn the_check_alone_refuses_it_too() {
-        let contacts = [contact(0, 1), contact(1, 2)];
-        let schedule = Schedule::from_phases([&[1usize, 1][..]]);
+        let (contacts, schedule) = one_phase_sharing_body_1();
         TaskGraph::default().check(&contacts, 3, &schedule);
     }
 }
